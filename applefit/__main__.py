@@ -1,0 +1,5 @@
+import sys
+
+from applefit.cli import main
+
+sys.exit(main())

@@ -1,0 +1,84 @@
+"""Per-apple result type shared by the geometry, detection, ROS and report code."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+_NAN3 = np.full(3, np.nan)
+
+
+def _nan3() -> np.ndarray:
+    return _NAN3.copy()
+
+
+#: Visibility cases of the thesis arrows (chapter 7.3.4): green, blue, yellow, none.
+AXIS_STATUSES = ("stem_and_base", "stem_only", "base_only", "none")
+
+
+@dataclass(slots=True)
+class AppleEstimate:
+    """One apple's measurement, in the camera optical frame (x right, y down, z forward), metres.
+
+    ``center``/``radius`` are the recommended estimate; the raw estimates of each
+    method are kept beside it so users can compare them. Values that could not be
+    computed are NaN and ``status`` says why ("ok" otherwise).
+    """
+
+    index: int
+    status: str = "ok"
+    # Recommended estimate and its 1-sigma radius uncertainty.
+    center: np.ndarray = field(default_factory=_nan3)
+    radius: float = float("nan")
+    radius_sigma: float = float("nan")
+    method: str = "none"
+    method_reason: str = ""
+    # 3D sphere fit (RANSAC + geometric least squares) on the back-projected mask.
+    sphere_center: np.ndarray = field(default_factory=_nan3)
+    sphere_radius: float = float("nan")
+    sphere_radius_sigma: float = float("nan")
+    sphere_rms_m: float = float("nan")
+    # Thesis method: minimum enclosing circle scaled by the median mask depth.
+    circle_center: np.ndarray = field(default_factory=_nan3)
+    circle_radius: float = float("nan")
+    # Perspective-correct circle: silhouette cone tangent to the sphere.
+    circle_pc_center: np.ndarray = field(default_factory=_nan3)
+    circle_pc_radius: float = float("nan")
+    circle_px: tuple[float, float, float] = (float("nan"),) * 3  # u, v, radius in pixels
+    # sphere_radius - circle_radius, metres.
+    disagreement_m: float = float("nan")
+    # 3D stem axis (unit vector base -> stem) and the thesis 2D angle.
+    axis: np.ndarray | None = None
+    axis_status: str = "none"
+    theta: float = 0.0
+    stem_point: np.ndarray = field(default_factory=_nan3)
+    base_point: np.ndarray = field(default_factory=_nan3)
+    n_points: int = 0
+    inlier_ratio: float = float("nan")
+    cap_angle_deg: float = float("nan")
+    touches_border: bool = False
+
+    @property
+    def diameter(self) -> float:
+        """Recommended diameter in metres."""
+        return 2.0 * self.radius
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready dict (arrays as lists, NaN kept as float NaN)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value = [float(x) for x in value]
+            elif isinstance(value, tuple):
+                value = [float(x) for x in value]
+            elif isinstance(value, (np.floating, np.integer)):
+                value = value.item()
+            out[f.name] = value
+        return out
