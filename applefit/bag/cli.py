@@ -1,0 +1,224 @@
+"""``applefit run BAG --out DIR``: measure every paired frame of a ROS 2 bag.
+
+Writes, as frames finish (so an interrupted run keeps every finished frame):
+``apples.csv`` (thesis columns first), ``images/`` (annotated frames),
+``results.mcap`` (applefit_msgs/msg/AppleArray per frame) and ``summary.json``.
+
+``--masks gt`` measures with the ground-truth masks and keypoints of a bag written
+by ``applefit synth --bag``: a testing/evaluation mode for the geometry alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from applefit.bag.measure import MODES, make_measure
+from applefit.bag.reader import BagReader, BagTopics, ReadStats
+from applefit.bag.results import FrameProcessor, FrameResult, apple_array_msg
+from applefit.bag.sync import SyncConfig
+from applefit.bag.types import APPLE_ARRAY
+from applefit.bag.writer import BagWriter
+from applefit.errors import BagError
+from applefit.results_csv import ResultsCsvWriter
+from applefit.track import AppleTracker, TrackerConfig
+from applefit.viz import annotate, save_image
+
+RESULTS_TOPIC = "/applefit/apples"
+
+
+class Progress:
+    """A plain-text progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
+
+    def __init__(self, total: int, *, stream: TextIO = sys.stderr, enabled: bool = True) -> None:
+        self.total = max(0, int(total))
+        self.stream = stream
+        self.enabled = enabled
+        self.tty = getattr(stream, "isatty", lambda: False)()
+        self.t0 = time.monotonic()
+        self._last_decile = -1
+
+    def update(self, done: int, frames: int, apples: int) -> None:
+        if not self.enabled:
+            return
+        dt = max(time.monotonic() - self.t0, 1e-9)
+        frac = min(1.0, done / self.total) if self.total else 0.0
+        text = f"{frames} frames, {apples} apples, {frames / dt:.1f} frames/s"
+        if self.tty:
+            bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+            self.stream.write(f"\r[{bar}] {100 * frac:3.0f}% {text}   ")
+            self.stream.flush()
+        elif int(10 * frac) > self._last_decile:
+            self._last_decile = int(10 * frac)
+            self.stream.write(f"applefit run: {100 * frac:3.0f}% {text}\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+@dataclass
+class RunSummary:
+    bag: str
+    out: str
+    mode: str
+    frames: int = 0
+    paired: int = 0
+    messages: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=dict)
+    apples: int = 0
+    unique_apples: int = 0
+    truth_unique_apples: int | None = None
+    seconds: float = 0.0
+    frames_per_s: float = 0.0
+    error: str | None = None
+
+    def text(self) -> str:
+        lines = [f"bag: {self.bag}", f"mode: {self.mode}",
+                 f"frames: {self.frames} processed ({self.paired} color/depth pairs; "
+                 f"{sum(self.messages.values())} messages read)"]
+        if self.skipped:
+            lines.append("skipped: " + "; ".join(f"{n} {why}" for why, n in self.skipped.items()))
+        else:
+            lines.append("skipped: none")
+        uniq = f"unique apples: {self.unique_apples}"
+        if self.truth_unique_apples is not None:
+            uniq += f" (ground truth: {self.truth_unique_apples})"
+        lines += [f"apples: {self.apples} measurements", uniq,
+                  f"speed: {self.frames_per_s:.1f} frames/s ({self.seconds:.1f} s)", f"outputs: {self.out}"]
+        if self.error:
+            lines.append(f"error: {self.error}")
+        return "\n".join(lines)
+
+
+class RunOutputs:
+    """apples.csv, annotated images and results.mcap, each written as frames finish."""
+
+    def __init__(self, out: Path, *, images: bool = True, image_every: int = 1, image_ext: str = "jpg",
+                 results_bag: bool = True, overwrite: bool = False) -> None:
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        self.csv = ResultsCsvWriter(out / "apples.csv").open()
+        self.images_dir = out / "images" if images else None
+        if self.images_dir is not None:
+            self.images_dir.mkdir(exist_ok=True)
+        self.image_every = max(1, int(image_every))
+        self.image_ext = image_ext
+        self.bag: BagWriter | None = None
+        if results_bag:
+            self.bag = BagWriter(out / "results.mcap", overwrite=True if overwrite else _stale_ok(out)).open()
+
+    def write(self, frame: Any, result: FrameResult) -> None:
+        self.csv.write_frame(result.rows())
+        if self.bag is not None:
+            self.bag.write(RESULTS_TOPIC, APPLE_ARRAY, result.stamp_ns, apple_array_msg(result))
+        if self.images_dir is not None and result.index % self.image_every == 0:
+            img = annotate(frame.rgb, result.apples, frame.intrinsics, ids=result.ids,
+                           masks=result.measurement.masks, header=f"frame {result.index}  t={result.stamp_ns * 1e-9:.3f}s")
+            save_image(str(self.images_dir / f"frame_{result.index:06d}.{self.image_ext}"), img)
+
+    def close(self) -> None:
+        self.csv.close()
+        if self.bag is not None:
+            self.bag.close()
+
+
+def _stale_ok(out: Path) -> bool:
+    """Replace outputs of an earlier run in the same directory (the CSV is rewritten anyway)."""
+    return True
+
+
+def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: BagTopics = BagTopics(),
+            sync: SyncConfig = SyncConfig(), tracker: TrackerConfig | None = None, config_path: str | None = None,
+            images: bool = True, image_every: int = 1, max_frames: int | None = None, progress: bool = True,
+            results_bag: bool = True) -> RunSummary:
+    """Process a bag into ``out``; returns the summary (also written to ``summary.json``).
+
+    A damaged bag is processed up to the damage, its outputs written, then
+    :class:`BagError` raised with the summary's text.
+    """
+    out = Path(out)
+    reader = BagReader(bag, topics=topics, sync=sync)
+    measure = make_measure(mode, config_path=config_path)
+    processor = FrameProcessor(measure, AppleTracker(tracker or TrackerConfig.load(config_path)))
+    summary = RunSummary(bag=str(bag), out=str(out), mode="ground-truth masks" if mode == "gt" else "detection models")
+    truth_ids: set[int] = set()
+    t0 = time.monotonic()
+    frames = reader.frames()
+    first = next(frames, None)  # opens the bag: a bag without camera topics fails before any output
+    outputs = RunOutputs(out, images=images, image_every=image_every, results_bag=results_bag)
+    bar = Progress(reader.message_count, enabled=progress)
+    try:
+        frame = first
+        while frame is not None:
+            result = processor(frame)
+            outputs.write(frame, result)
+            truth_ids.update(int(g.apple_id) for g in result.measurement.truth if g is not None)
+            bar.update(sum(reader.stats.messages.values()) - reader.stats.messages[topics.ground_truth],
+                       processor.count, processor.apples)
+            if max_frames is not None and processor.count >= max_frames:
+                break
+            frame = next(frames, None)
+    finally:
+        bar.close()
+        outputs.close()
+        _fill(summary, reader.stats, processor, truth_ids, time.monotonic() - t0, mode)
+        (out / "summary.json").write_text(json.dumps(summary.__dict__, indent=2) + "\n")
+    if summary.error:
+        raise BagError(f"{summary.error}. The {summary.frames} frames before the damage were processed and "
+                       f"written to {out}")
+    return summary
+
+
+def _fill(summary: RunSummary, stats: ReadStats, processor: FrameProcessor, truth_ids: set[int],
+          seconds: float, mode: str) -> None:
+    summary.frames = processor.count
+    summary.paired = stats.paired
+    summary.messages = dict(stats.messages)
+    summary.skipped = dict(Counter(stats.skipped).most_common())
+    summary.apples = processor.apples
+    summary.unique_apples = processor.tracker.unique_count
+    summary.truth_unique_apples = len(truth_ids) if truth_ids else None
+    summary.seconds = seconds
+    summary.frames_per_s = processor.count / seconds if seconds > 0 else 0.0
+    summary.error = stats.error
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    d, s = BagTopics(), SyncConfig()
+    parser.add_argument("bag", help="ROS 2 bag: a rosbag2 directory or a .mcap/.db3 file")
+    parser.add_argument("--out", default=None, help="output directory (default: out/run_<bag name>)")
+    parser.add_argument("--config", default=None, help="parameter YAML (detect:, geometry:, tracker: sections)")
+    parser.add_argument("--masks", choices=MODES, default="model",
+                        help="model: detection pipeline (default); gt: the ground-truth masks of a synthetic bag "
+                             "(testing/evaluation of the geometry alone)")
+    parser.add_argument("--color-topic", default=d.color)
+    parser.add_argument("--depth-topic", default=d.depth)
+    parser.add_argument("--info-topic", default=d.camera_info)
+    parser.add_argument("--gt-topic", default=d.ground_truth, help="ground-truth topic of synthetic bags")
+    parser.add_argument("--slop-s", type=float, default=s.slop_s, help="largest color/depth stamp difference, s")
+    parser.add_argument("--queue-size", type=int, default=s.queue_size, help="messages kept per stream for pairing")
+    parser.add_argument("--image-every", type=int, default=1, help="write every Nth annotated image")
+    parser.add_argument("--no-images", action="store_true", help="do not write annotated images")
+    parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else Path("out") / f"run_{Path(args.bag).name.split('.')[0]}"
+    topics = BagTopics(color=args.color_topic, depth=args.depth_topic, camera_info=args.info_topic,
+                       ground_truth=args.gt_topic)
+    summary = run_bag(args.bag, out, mode=args.masks, topics=topics,
+                      sync=SyncConfig(queue_size=args.queue_size, slop_s=args.slop_s), config_path=args.config,
+                      images=not args.no_images, image_every=args.image_every, max_frames=args.max_frames,
+                      progress=not args.quiet)
+    print(summary.text())
+    return 0

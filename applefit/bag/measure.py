@@ -1,0 +1,130 @@
+"""Per-frame "measure" callables: from one RGB-D frame to apples, masks and keypoints.
+
+``applefit run`` and the ROS node call ``measure(frame) -> Measurement``. The default
+is the detection pipeline (bundled YOLO models, :class:`applefit.detect.Pipeline`).
+``ground_truth`` mode takes the masks and keypoints from a synthetic bag's ground-truth
+topic instead: a testing/evaluation mode that measures the geometry alone, with no
+detection errors (and runs before the models exist).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from applefit.errors import InputError
+from applefit.result import AppleEstimate
+
+MODES = ("model", "gt")
+
+
+class FrameLike(Protocol):
+    rgb: np.ndarray
+    depth: np.ndarray
+    depth_scale: float
+    intrinsics: Any
+    ground_truth: Any
+
+
+@dataclass(slots=True)
+class Measurement:
+    """What one frame gave: per apple (same order) estimate, mask, keypoints, score and matched truth."""
+
+    apples: list[AppleEstimate]
+    masks: np.ndarray                  # (N, H, W) bool
+    keypoints: np.ndarray              # (N, 3, 3)
+    scores: np.ndarray                 # (N,)
+    truth: list[Any] = field(default_factory=list)  # per apple: TruthApple or None
+
+    def __len__(self) -> int:
+        return len(self.apples)
+
+
+Measure = Callable[[FrameLike], Measurement]
+
+
+def match_truth(masks: np.ndarray, truth_masks: np.ndarray, *, min_iou: float = 0.3) -> list[int | None]:
+    """For each mask, the index of the ground-truth mask it overlaps best (Hungarian on IoU), or None."""
+    n, m = len(masks), len(truth_masks)
+    out: list[int | None] = [None] * n
+    if not n or not m:
+        return out
+    a = np.asarray(masks, bool).reshape(n, -1).astype(np.float32)
+    b = np.asarray(truth_masks, bool).reshape(m, -1).astype(np.float32)
+    inter = a @ b.T
+    union = a.sum(1)[:, None] + b.sum(1)[None, :] - inter
+    iou = np.where(union > 0, inter / np.maximum(union, 1), 0.0)
+    rows, cols = linear_sum_assignment(-iou)
+    for i, j in zip(rows, cols):
+        if iou[i, j] >= min_iou:
+            out[i] = int(j)
+    return out
+
+
+class GroundTruthMeasure:
+    """Measure with the ground-truth visible masks and keypoints of a synthetic bag.
+
+    Apples with fewer than ``min_mask_px`` visible pixels or a visible fraction
+    under ``min_visible_fraction`` are left out, as a detector would miss them.
+    """
+
+    def __init__(self, *, min_mask_px: int = 150, min_visible_fraction: float = 0.25,
+                 estimate_options: dict[str, Any] | None = None) -> None:
+        self.min_mask_px = int(min_mask_px)
+        self.min_visible_fraction = float(min_visible_fraction)
+        self.options = dict(estimate_options or {})
+
+    def __call__(self, frame: FrameLike) -> Measurement:
+        from applefit.estimate import estimate_apples
+
+        gt = frame.ground_truth
+        if gt is None:
+            raise InputError("ground-truth masks requested but this frame has no ground truth "
+                             "(use a bag written by `applefit synth --bag`, or --masks model)")
+        masks = gt.masks()
+        keep = [i for i, a in enumerate(gt.apples)
+                if masks[i].sum() >= self.min_mask_px and a.visible_fraction >= self.min_visible_fraction]
+        masks = masks[keep]
+        keypoints = gt.keypoints()[keep] if keep else np.zeros((0, 3, 3))
+        truth = [gt.apples[i] for i in keep]
+        apples = estimate_apples(frame.depth, frame.intrinsics, masks, keypoints=keypoints,
+                                 depth_scale=frame.depth_scale, **self.options) if keep else []
+        return Measurement(list(apples), masks, keypoints, np.ones(len(keep)), truth)
+
+
+class PipelineMeasure:
+    """Measure with the detection pipeline (bundled ONNX models by default)."""
+
+    def __init__(self, config_path: str | Path | None = None) -> None:
+        from applefit.detect import Pipeline  # loads the models; ModelError if missing
+
+        self.pipeline = Pipeline.from_config(config_path)
+
+    def __call__(self, frame: FrameLike) -> Measurement:
+        res = self.pipeline.process(frame.rgb, frame.depth, frame.intrinsics, depth_scale=frame.depth_scale)
+        masks = np.asarray(res.masks, dtype=bool)
+        n = len(res.apples)
+        kp = np.asarray(res.keypoints, dtype=float) if n else np.zeros((0, 3, 3))
+        if kp.shape != (n, 3, 3):
+            kp = np.zeros((n, 3, 3))
+        scores = np.asarray(res.scores, dtype=float).reshape(-1) if n else np.zeros(0)
+        truth: list[Any] = [None] * n
+        gt = getattr(frame, "ground_truth", None)
+        if gt is not None and n:
+            idx = match_truth(masks, gt.masks())
+            truth = [None if j is None else gt.apples[j] for j in idx]
+        return Measurement(list(res.apples), masks, kp, scores, truth)
+
+
+def make_measure(mode: str = "model", *, config_path: str | Path | None = None) -> Measure:
+    """``"model"``: the detection pipeline; ``"gt"``: ground-truth masks of a synthetic bag."""
+    if mode == "model":
+        return PipelineMeasure(config_path)
+    if mode == "gt":
+        return GroundTruthMeasure()
+    raise InputError(f"unknown measure mode {mode!r}; choose one of {MODES}")

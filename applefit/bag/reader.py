@@ -1,0 +1,389 @@
+"""Read color + aligned depth + camera_info frames from ROS 2 bags with rosbags (no ROS install).
+
+``BagReader(path).frames()`` yields :class:`BagFrame` objects: color and depth
+paired by approximate time (:mod:`applefit.bag.sync`), decoded to numpy, with the
+latest camera_info and, in synthetic bags, the frame's ground truth. Frames that
+cannot be used are skipped with a reason (counted in ``stats``, each kind of
+problem warned about once). A damaged bag stops the reading at the damage:
+``stats.error`` says what happened and every frame before it has been yielded.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import Counter, OrderedDict
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import get_types_from_msg
+
+from applefit.bag.decode import UnsupportedEncoding, decode_color, decode_depth, stamp_ns
+from applefit.bag.groundtruth import GROUND_TRUTH_TOPIC, GroundTruthFrame, decode_ground_truth
+from applefit.bag.salvage import SalvageResult, salvage_mcap
+from applefit.bag.sync import ApproximateTimeSync, SyncConfig
+from applefit.bag.types import typestore
+from applefit.camera import CameraIntrinsics
+from applefit.errors import BagError, InputError
+
+COLOR_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+
+
+@dataclass(frozen=True, slots=True)
+class BagTopics:
+    """Topic names (the realsense-ros / thesis defaults)."""
+
+    color: str = "/camera/camera/color/image_raw"
+    depth: str = "/camera/camera/aligned_depth_to_color/image_raw"
+    camera_info: str = "/camera/camera/color/camera_info"
+    ground_truth: str = GROUND_TRUTH_TOPIC
+
+
+@dataclass(slots=True)
+class BagFrame:
+    """One paired RGB-D frame."""
+
+    index: int                  # 0-based index among the frames yielded
+    stamp_ns: int               # color header stamp
+    depth_stamp_ns: int
+    rgb: np.ndarray             # (H, W, 3) uint8 RGB
+    depth: np.ndarray           # (H, W) uint16 (depth_scale 0.001) or float32 metres (depth_scale 1.0)
+    depth_scale: float
+    intrinsics: CameraIntrinsics
+    frame_id: str = ""
+    ground_truth: GroundTruthFrame | None = None
+
+    @property
+    def stamp_s(self) -> float:
+        return self.stamp_ns * 1e-9
+
+
+@dataclass(slots=True)
+class ReadStats:
+    """Counts for the closing summary."""
+
+    messages: Counter = field(default_factory=Counter)   # topic -> messages read
+    paired: int = 0
+    frames: int = 0
+    skipped: Counter = field(default_factory=Counter)    # reason -> frames or messages skipped
+    error: str | None = None                            # why reading stopped early (damaged bag)
+
+    def skipped_lines(self) -> list[str]:
+        return [f"{n} {reason}" for reason, n in self.skipped.most_common()]
+
+
+def _warn_stderr(text: str) -> None:
+    print(f"applefit: warning: {text}", file=sys.stderr)
+
+
+class FrameBuilder:
+    """Decode a (color, depth) message pair with camera intrinsics into a :class:`BagFrame`.
+
+    Shared by the bag reader and the live node: a problem skips the frame, is
+    counted under a reason in ``skipped`` and is warned about once per kind.
+    """
+
+    def __init__(self, *, warn: Callable[[str], None] | None = None) -> None:
+        self.warn = warn or _warn_stderr
+        self.skipped: Counter = Counter()
+        self._warned: set[str] = set()
+        self.count = 0
+
+    def warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.warn(text)
+
+    def skip(self, reason: str, key: str, text: str) -> None:
+        self.skipped[reason] += 1
+        self.warn_once(key, text)
+
+    def build(self, color_msg: Any, depth_msg: Any, intrinsics: CameraIntrinsics | None, *,
+              color_topic: str = "color", depth_topic: str = "depth",
+              ground_truth: GroundTruthFrame | None = None) -> BagFrame | None:
+        if intrinsics is None:
+            self.skip("no camera_info yet", "noinfo", "no camera_info received yet: waiting for it; frames are skipped")
+            return None
+        try:
+            rgb = decode_color(color_msg)
+        except UnsupportedEncoding as exc:
+            self.skip("unsupported color encoding", f"enc:{color_topic}", f"{color_topic}: unsupported {exc}; its frames are skipped")
+            return None
+        except (InputError, ValueError, AttributeError, TypeError) as exc:
+            self.skip("malformed color image", f"bad:{color_topic}", f"{color_topic}: malformed image skipped ({exc})")
+            return None
+        try:
+            depth, scale = decode_depth(depth_msg)
+        except UnsupportedEncoding as exc:
+            self.skip("unsupported depth encoding", f"enc:{depth_topic}", f"{depth_topic}: unsupported {exc}; its frames are skipped")
+            return None
+        except (InputError, ValueError, AttributeError, TypeError) as exc:
+            self.skip("malformed depth image", f"bad:{depth_topic}", f"{depth_topic}: malformed image skipped ({exc})")
+            return None
+        if rgb.shape[:2] != depth.shape[:2]:
+            self.skip("color/depth size mismatch", "size",
+                      f"color {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} differ: "
+                      "applefit needs depth aligned to color (realsense-ros align_depth.enable:=true); frames skipped")
+            return None
+        if (intrinsics.height, intrinsics.width) != rgb.shape[:2]:
+            if intrinsics.width * rgb.shape[0] == intrinsics.height * rgb.shape[1]:
+                # Same aspect ratio: camera_info of another stream profile; rescale rather than drop.
+                self.warn_once("kscale", f"camera_info is {intrinsics.width}x{intrinsics.height} but images are "
+                               f"{rgb.shape[1]}x{rgb.shape[0]}: scaling the intrinsics")
+                intrinsics = intrinsics.scaled(rgb.shape[1], rgb.shape[0])
+            else:
+                self.skip("camera_info size mismatch", "ksize",
+                          f"camera_info {intrinsics.width}x{intrinsics.height} does not match images "
+                          f"{rgb.shape[1]}x{rgb.shape[0]}; frames skipped")
+                return None
+        frame = BagFrame(index=self.count, stamp_ns=stamp_ns(color_msg), depth_stamp_ns=stamp_ns(depth_msg),
+                         rgb=rgb, depth=depth, depth_scale=scale, intrinsics=intrinsics,
+                         frame_id=str(getattr(color_msg.header, "frame_id", "")), ground_truth=ground_truth)
+        self.count += 1
+        return frame
+
+
+def intrinsics_from_info(msg: Any) -> CameraIntrinsics:
+    """CameraIntrinsics from a CameraInfo message; :class:`InputError` if unusable (e.g. all-zero K)."""
+    return CameraIntrinsics.from_camera_info(msg)
+
+
+def _bag_files(path: Path) -> list[Path]:
+    if path.is_dir():
+        return sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3"))
+    return [path]
+
+
+class BagReader:
+    """Frames of a ROS 2 bag (directory with metadata.yaml, or a single .mcap/.db3 file).
+
+    Use as a context manager or call :meth:`frames` directly; ``topics_found``
+    maps every topic of the bag to its type once opened.
+    """
+
+    def __init__(self, path: str | Path, *, topics: BagTopics = BagTopics(), sync: SyncConfig = SyncConfig(),
+                 warn: Callable[[str], None] | None = None) -> None:
+        self.path = Path(path)
+        self.topics = topics
+        self.sync_config = sync
+        self.warn = warn or _warn_stderr
+        self.stats = ReadStats()
+        self.topics_found: dict[str, str] = {}
+        self.message_count = 0  # messages on the camera topics, for progress
+        self.salvaged = False
+        self._builder = FrameBuilder(warn=self.warn)
+        if not self.path.exists():
+            raise BagError(f"bag not found: {self.path}")
+
+    def __enter__(self) -> BagReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    # -- message sources -------------------------------------------------------------------------
+
+    def _check_topics(self, found: dict[str, str]) -> None:
+        self.topics_found = dict(sorted(found.items()))
+        listing = ", ".join(f"{t} [{m}]" for t, m in self.topics_found.items()) or "none"
+        missing = [name for name, topic in (("color", self.topics.color), ("depth", self.topics.depth),
+                                            ("camera_info", self.topics.camera_info)) if topic not in found]
+        if missing:
+            need = ", ".join(f"{n} {getattr(self.topics, n)}" for n in missing)
+            raise BagError(f"bag {self.path} lacks the camera topic(s) {need}. Topics found: {listing}. "
+                           "Set the topic names (applefit run --color-topic/--depth-topic/--info-topic).")
+        for name, topic, allowed in (("color", self.topics.color, COLOR_TYPES), ("depth", self.topics.depth, COLOR_TYPES),
+                                     ("camera_info", self.topics.camera_info, (INFO_TYPE,))):
+            if found[topic] not in allowed:
+                raise BagError(f"bag {self.path}: {name} topic {topic} has type {found[topic]}, expected "
+                               f"{' or '.join(allowed)}. Topics found: {listing}")
+
+    def _wanted(self) -> set[str]:
+        return {self.topics.color, self.topics.depth, self.topics.camera_info, self.topics.ground_truth}
+
+    def _messages_rosbags(self) -> Iterator[tuple[str, int, Any]]:
+        """(topic, log_time_ns, message) through rosbags; raises _OpenFailed if the bag cannot be opened."""
+        try:
+            reader = AnyReader([self.path], default_typestore=typestore())
+            reader.open()
+        except Exception as exc:  # noqa: BLE001 - rosbags raises several types; all mean "cannot open"
+            raise _OpenFailed(f"{type(exc).__name__}: {exc}") from None
+        try:
+            found = {c.topic: c.msgtype for c in reader.connections}
+            self._check_topics(found)
+            conns = [c for c in reader.connections if c.topic in self._wanted()]
+            self.message_count = sum(c.msgcount for c in conns if c.topic != self.topics.ground_truth)
+            it = reader.messages(connections=conns)
+            while True:
+                try:
+                    conn, t, raw = next(it)
+                except StopIteration:
+                    return
+                except Exception as exc:  # noqa: BLE001 - damage found while reading
+                    self.stats.error = f"bag {self.path} is damaged after {sum(self.stats.messages.values())} " \
+                                       f"messages: {type(exc).__name__}: {exc}"
+                    return
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as exc:  # noqa: BLE001
+                    self._builder.skip("malformed message", f"deser:{conn.topic}", f"{conn.topic}: cannot deserialize a message ({exc})")
+                    continue
+                yield conn.topic, t, msg
+        finally:
+            reader.close()
+
+    def _messages_salvage(self, why: str) -> Iterator[tuple[str, int, Any]]:
+        files = [f for f in _bag_files(self.path) if f.suffix == ".mcap"]
+        if not files:
+            raise BagError(f"cannot read bag {self.path}: {why}")
+        store = typestore()
+        self.salvaged = True
+        reasons = []
+        for f in files:
+            result = SalvageResult(channels={})
+            for channel, t, raw in salvage_mcap(f, result):
+                if not self.topics_found:
+                    pass
+                if channel.topic not in self._wanted():
+                    continue
+                if channel.msgtype not in store.types and channel.schema_encoding == "ros2msg":
+                    try:
+                        store.register(get_types_from_msg(channel.schema_text, channel.msgtype))
+                    except Exception:  # noqa: BLE001
+                        pass
+                try:
+                    msg = store.deserialize_cdr(raw, channel.msgtype)
+                except Exception as exc:  # noqa: BLE001
+                    self._builder.skip("malformed message", f"deser:{channel.topic}",
+                                       f"{channel.topic}: cannot deserialize a message ({exc})")
+                    continue
+                yield channel.topic, t, msg
+            found = {c.topic: c.msgtype for c in result.channels.values()}
+            self.topics_found.update(found)
+            if result.stop_reason:
+                reasons.append(f"{f.name}: {result.stop_reason}")
+                break  # later split files cannot be put in order after a hole
+        self.stats.error = (f"bag {self.path} is damaged ({why}; {'; '.join(reasons) or 'no index'}): "
+                            f"read {sum(self.stats.messages.values())} messages before the damage")
+
+    # -- frames ----------------------------------------------------------------------------------
+
+    def frames(self) -> Iterator[BagFrame]:
+        """Yield every usable paired frame in stamp order."""
+        topics = self.topics
+        sync = ApproximateTimeSync.from_config(self.sync_config, 2, names=("color", "depth"))
+        intrinsics: CameraIntrinsics | None = None
+        truth: OrderedDict[int, GroundTruthFrame] = OrderedDict()
+        waiting: list[tuple[Any, Any]] = []  # pairs that arrived before any camera_info
+        builder = self._builder
+
+        def make(pairs: list) -> Iterator[BagFrame]:
+            for (_, cmsg), (_, dmsg) in pairs:
+                self.stats.paired += 1
+                if intrinsics is None:
+                    if len(waiting) >= self.sync_config.queue_size:
+                        waiting.pop(0)
+                        builder.skip("no camera_info yet", "noinfo", "no camera_info before the first frames; they are skipped")
+                    waiting.append((cmsg, dmsg))
+                    continue
+                frame = builder.build(cmsg, dmsg, intrinsics, color_topic=topics.color, depth_topic=topics.depth,
+                                      ground_truth=truth.get(stamp_ns(cmsg)))
+                if frame is not None:
+                    self.stats.frames += 1
+                    yield frame
+
+        try:
+            source = self._messages_rosbags()
+            first = next(source, None)
+        except _OpenFailed as exc:
+            source = self._messages_salvage(str(exc))
+            first = next(source, None)
+            if first is not None and self.topics_found:
+                pass
+        stream = _chain(first, source)
+        for topic, _t, msg in stream:
+            self.stats.messages[topic] += 1
+            if topic == topics.camera_info:
+                try:
+                    k = intrinsics_from_info(msg)
+                except InputError as exc:
+                    builder.skip("invalid camera_info", "badinfo", f"{topic}: unusable camera_info ignored ({exc})")
+                    continue
+                if intrinsics is None and waiting:
+                    intrinsics = k
+                    pending, waiting[:] = list(waiting), []
+                    for cmsg, dmsg in pending:
+                        self.stats.paired -= 1  # counted again in make()
+                        yield from make([((0, cmsg), (0, dmsg))])
+                intrinsics = k
+            elif topic == topics.ground_truth:
+                try:
+                    gt = decode_ground_truth(str(msg.data))
+                except (InputError, AttributeError) as exc:
+                    builder.skip("malformed ground truth", "badgt", f"{topic}: {exc}")
+                    continue
+                truth[gt.stamp_ns] = gt
+                while len(truth) > 4 * self.sync_config.queue_size + 8:
+                    truth.popitem(last=False)
+            elif topic == topics.color:
+                yield from make(sync.push(0, _msg_stamp(msg, _t), msg))
+            elif topic == topics.depth:
+                yield from make(sync.push(1, _msg_stamp(msg, _t), msg))
+        yield from make(sync.flush())
+        if self.salvaged and not self.topics_found.get(topics.color):
+            raise BagError(f"{self.stats.error or 'bag is damaged'}; no camera topics could be read")
+        for (name, reason), n in sync.stats.dropped.items():
+            self.stats.skipped[f"{name} without a {'depth' if name == 'color' else 'color'} partner ({reason})"] += n
+        for reason, n in builder.skipped.items():
+            self.stats.skipped[reason] += n
+        if waiting:
+            self.stats.skipped["no camera_info in the bag"] += len(waiting)
+            builder.warn(f"no camera_info on {topics.camera_info}: {len(waiting)} frames could not be measured")
+
+
+class _OpenFailed(Exception):
+    pass
+
+
+def _msg_stamp(msg: Any, fallback_ns: int) -> int:
+    try:
+        s = stamp_ns(msg)
+    except AttributeError:
+        return int(fallback_ns)
+    return s if s > 0 else int(fallback_ns)
+
+
+def _chain(first: Any, rest: Iterator[Any]) -> Iterator[Any]:
+    if first is None:
+        return
+    yield first
+    yield from rest
+
+
+def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, str, int, Any]]:
+    """(topic, msgtype, log_time_ns, message) of every message (of ``topics``) in a bag, in time order.
+
+    Split bags are read whole; bags without type definitions use the standard typestore.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"bag not found: {path}")
+    try:
+        reader = AnyReader([path], default_typestore=typestore())
+        reader.open()
+    except Exception as exc:  # noqa: BLE001
+        raise BagError(f"cannot read bag {path}: {type(exc).__name__}: {exc}") from None
+    try:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        for conn, t, raw in reader.messages(connections=conns):
+            yield conn.topic, conn.msgtype, t, reader.deserialize(raw, conn.msgtype)
+    except BagError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise BagError(f"bag {path} is damaged: {type(exc).__name__}: {exc}") from None
+    finally:
+        reader.close()

@@ -1,0 +1,115 @@
+"""Annotated output images, as the thesis figures 7.9/7.10: ID beside each apple, circle, arrow.
+
+Drawn per apple: the mask outline, the thesis enclosing circle (white), the projected
+3D sphere fit (magenta), an arrow along the apple axis coloured by what the pose
+model saw (thesis 7.3.4: green = stem and base, blue = stem only, yellow = base only)
+and a label "ID n  d cm". Shared by ``applefit run`` and the node's ``~/debug_image``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from applefit.camera import CameraIntrinsics
+from applefit.result import AppleEstimate
+
+#: Arrow colours (RGB) per axis status, as the thesis.
+ARROW_RGB: dict[str, tuple[int, int, int]] = {
+    "stem_and_base": (0, 255, 0),     # green
+    "stem_only": (0, 0, 255),         # blue
+    "base_only": (255, 255, 0),       # yellow
+}
+CIRCLE_RGB = (255, 255, 255)
+SPHERE_RGB = (255, 0, 255)
+MASK_RGB = (255, 128, 0)
+TEXT_RGB = (255, 255, 255)
+
+
+def _finite(*values: float) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+
+
+def _sphere_outline(center: np.ndarray, radius_m: float, k: CameraIntrinsics) -> tuple[tuple[int, int], int] | None:
+    """Image circle of a sphere: center projected, radius f*R/sqrt(Z^2-R^2) (the silhouette's half-angle)."""
+    if not _finite(*center, radius_m) or center[2] <= radius_m:
+        return None
+    u, v = k.project(center)
+    r_px = k.fx * radius_m / np.sqrt(center[2] ** 2 - radius_m ** 2)
+    return (int(round(u)), int(round(v))), max(1, int(round(r_px)))
+
+
+def _arrow(apple: AppleEstimate, k: CameraIntrinsics, center_px: tuple[float, float], r_px: float
+           ) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """Arrow from the apple center along its axis: the projected 3D axis if known, else the thesis theta."""
+    if apple.axis_status not in ARROW_RGB:
+        return None
+    u0, v0 = center_px
+    length = max(12.0, 1.3 * r_px)
+    axis = apple.axis
+    c = np.asarray(apple.center, float)
+    if axis is not None and _finite(*axis) and _finite(*c) and c[2] > 0:
+        tip3 = c + np.asarray(axis, float) * (length * c[2] / k.fx)
+        if tip3[2] > 0:
+            du, dv = k.project(tip3) - k.project(c)
+            n = float(np.hypot(du, dv))
+            if n > 1e-6:
+                # Keep a visible length even when the axis points at the camera.
+                scale = max(1.0, 0.35 * length / n)
+                return (int(round(u0)), int(round(v0))), (int(round(u0 + du * scale)), int(round(v0 + dv * scale)))
+    # theta = atan2(dx, dy) with dy = -(v_stem - v_base): image direction (sin, -cos).
+    th = float(apple.theta)
+    return (int(round(u0)), int(round(v0))), (int(round(u0 + length * np.sin(th))), int(round(v0 - length * np.cos(th))))
+
+
+def annotate(rgb: np.ndarray, apples: Sequence[AppleEstimate], intrinsics: CameraIntrinsics, *,
+             ids: Sequence[int] | None = None, masks: np.ndarray | None = None,
+             header: str | None = None) -> np.ndarray:
+    """A copy of ``rgb`` (H, W, 3 uint8 RGB) with the apples drawn on it (RGB out)."""
+    img = np.ascontiguousarray(rgb, dtype=np.uint8).copy()
+    h, w = img.shape[:2]
+    thick = max(1, round(min(h, w) / 320))
+    font = 0.4 * max(1.0, min(h, w) / 480)
+    if masks is not None and len(masks):
+        for m in np.asarray(masks, dtype=bool):
+            contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(img, contours, -1, MASK_RGB, 1)
+    for i, a in enumerate(apples):
+        u, v, r_px = (float(x) for x in a.circle_px)
+        if _finite(u, v, r_px) and r_px > 0:
+            cv2.circle(img, (int(round(u)), int(round(v))), int(round(r_px)), CIRCLE_RGB, thick, cv2.LINE_AA)
+        sphere = _sphere_outline(np.asarray(a.sphere_center, float), float(a.sphere_radius), intrinsics)
+        if sphere is not None:
+            cv2.circle(img, sphere[0], sphere[1], SPHERE_RGB, thick, cv2.LINE_AA)
+        if not _finite(u, v, r_px):
+            c = np.asarray(a.center, float)
+            if not (_finite(*c) and c[2] > 0):
+                continue
+            u, v = (float(x) for x in intrinsics.project(c))
+            r_px = intrinsics.fx * float(a.radius) / c[2] if _finite(a.radius) else 10.0
+        arrow = _arrow(a, intrinsics, (u, v), r_px)
+        if arrow is not None:
+            cv2.arrowedLine(img, arrow[0], arrow[1], ARROW_RGB[a.axis_status], thick + 1, cv2.LINE_AA, tipLength=0.25)
+        label = f"ID {ids[i]}" if ids is not None else f"#{i}"
+        if _finite(a.radius):
+            label += f" d={200.0 * a.radius:.1f}cm"
+        if not a.ok:
+            label += f" ({a.status})"
+        org = (int(np.clip(u + r_px * 0.75, 0, w - 60)), int(np.clip(v - r_px * 0.75, 12, h - 4)))
+        cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), thick + 2, cv2.LINE_AA)
+        cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, font, TEXT_RGB, thick, cv2.LINE_AA)
+    if header:
+        cv2.putText(img, header, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), thick + 2, cv2.LINE_AA)
+        cv2.putText(img, header, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, font, TEXT_RGB, thick, cv2.LINE_AA)
+    return img
+
+
+def save_image(path: str, rgb: np.ndarray, *, quality: int = 90) -> None:
+    """Write an RGB image (jpg/png by extension)."""
+    from applefit.errors import InputError
+
+    ok = cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise InputError(f"cannot write image {path}")

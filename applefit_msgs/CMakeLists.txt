@@ -1,0 +1,18 @@
+cmake_minimum_required(VERSION 3.8)
+project(applefit_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+# Keep in step with applefit/msg/ (the copy rosbags reads; tests check they are identical).
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/AppleData.msg"
+  "msg/Apple.msg"
+  "msg/AppleArray.msg"
+  DEPENDENCIES std_msgs geometry_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
