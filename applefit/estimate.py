@@ -1,13 +1,269 @@
-"""estimate_apples: from depth, intrinsics and masks to one result per apple."""
-# placeholder: implemented by the geometry work (issue 2)
+"""estimate_apples: from depth, intrinsics and masks to one result per apple.
+
+Per apple: the thesis circle (exact formulas), the perspective-correct circle, a robust
+sphere fit on the mask's back-projected depth, a recommended estimate that weights the
+sphere and the perspective-correct circle by their expected variances, and the stem axis.
+"""
+
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from applefit.camera import CameraIntrinsics
+from applefit.config import from_mapping
+from applefit.errors import InputError
+from applefit.geometry.axis import stem_axis, thesis_theta
+from applefit.geometry.circle import (CircleEstimate, enclosing_circle_px, mask_outline, perspective_circle,
+                                      thesis_circle)
+from applefit.geometry.cloud import (backproject, depth_gate, depth_to_metres, erode, mask_pixels,
+                                     statistical_outliers)
+from applefit.geometry.config import GeometryConfig
+from applefit.geometry.sphere import SphereFit, fit_sphere
 from applefit.result import AppleEstimate
+
+#: Occlusion-aware inflation of the circle's expected error (see _circle_sigma).
+_FULL_FILL = 0.85
+
+
+def _config(options: dict[str, Any]) -> GeometryConfig:
+    cfg = options.pop("config", None)
+    if cfg is None:
+        cfg = GeometryConfig()
+    elif not isinstance(cfg, GeometryConfig):
+        raise InputError(f"config must be a GeometryConfig, got {type(cfg).__name__}")
+    if not options:
+        return cfg
+    from dataclasses import asdict
+
+    return from_mapping(GeometryConfig, {**asdict(cfg), **options}, where="estimate_apples options")
+
+
+def _check_depth(depth: Any, intrinsics: Any, depth_scale: float) -> np.ndarray:
+    if not isinstance(intrinsics, CameraIntrinsics):
+        raise InputError(f"intrinsics must be an applefit.CameraIntrinsics, got {type(intrinsics).__name__}")
+    if not isinstance(depth, np.ndarray):
+        depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise InputError(f"depth must be a 2-D (H, W) image, got shape {depth.shape}")
+    if depth.dtype == bool or not (np.issubdtype(depth.dtype, np.integer) or np.issubdtype(depth.dtype, np.floating)):
+        raise InputError(f"depth must be uint16 (units of depth_scale) or float (metres), got dtype {depth.dtype}")
+    if depth.shape != intrinsics.shape:
+        raise InputError(f"depth shape {depth.shape} does not match the intrinsics' image size "
+                         f"(height, width) = {intrinsics.shape}")
+    if not (isinstance(depth_scale, (int, float, np.floating)) and math.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"depth_scale must be a finite number > 0, got {depth_scale!r}")
+    return depth
+
+
+def _check_masks(masks: Any, shape: tuple[int, int]) -> np.ndarray:
+    if isinstance(masks, (list, tuple)):
+        arrays = [np.asarray(m) for m in masks]
+        for i, m in enumerate(arrays):
+            if m.shape != shape:
+                raise InputError(f"masks[{i}] has shape {m.shape}, expected the depth's {shape}")
+        stack = np.stack(arrays) if arrays else np.zeros((0, *shape), bool)
+    else:
+        stack = np.asarray(masks)
+        if stack.ndim == 2:
+            raise InputError(f"masks must be (N, H, W) or a list of (H, W) arrays, got one 2-D array {stack.shape}; "
+                             "use masks[None] for a single mask")
+        if stack.ndim != 3 or stack.shape[1:] != shape:
+            raise InputError(f"masks must be (N, H, W) with (H, W) = depth shape {shape}, got {stack.shape}")
+    if stack.dtype != bool:
+        if not np.issubdtype(stack.dtype, np.integer):
+            raise InputError(f"masks must be bool (or integer 0/1), got dtype {stack.dtype}")
+        stack = stack != 0
+    return stack
+
+
+def _check_keypoints(keypoints: Any, n: int) -> np.ndarray | None:
+    if keypoints is None:
+        return None
+    kp = np.asarray(keypoints)
+    if not (np.issubdtype(kp.dtype, np.floating) or np.issubdtype(kp.dtype, np.integer)):
+        raise InputError(f"keypoints must be numeric (N, 3, 3), got dtype {kp.dtype}")
+    if kp.shape != (n, 3, 3):
+        raise InputError(f"keypoints must have shape (N, 3, 3) = ({n}, 3, 3) (rows stem, base_left, base_right; "
+                         f"columns u, v, confidence), got {kp.shape}")
+    return kp.astype(float)
+
+
+def _touches_border(mask: np.ndarray, margin: int) -> bool:
+    m = max(int(margin), 1)
+    return bool(mask[:m].any() or mask[-m:].any() or mask[:, :m].any() or mask[:, -m:].any())
+
+
+def _cap_angle_deg(points: np.ndarray, center: np.ndarray) -> float:
+    """Half-angle of the visible cap seen from the center (98th percentile, robust to stray points)."""
+    d = points - center
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    view = -center / np.linalg.norm(center)
+    ang = np.degrees(np.arccos(np.clip(d @ view, -1.0, 1.0)))
+    return float(np.percentile(ang, 98))
+
+
+def _circle_sigma(circle: CircleEstimate, *, fill: float, n_eff: float, cfg: GeometryConfig,
+                  focal_px: float) -> float:
+    """Expected 1-sigma radius error of the perspective-correct circle (metres).
+
+    Edge term: R = D sin(alpha), alpha from a few extreme outline pixels, each off by about
+    mask_edge_sigma_px. Depth term: D is a median of n_eff independent depth samples. Occlusion
+    term: an enclosing circle of a partly hidden silhouette can be too small; a mask that fills
+    less of its circle than a whole apple does (fill < 0.85) is distrusted in proportion.
+    """
+    d = float(np.linalg.norm(circle.center))
+    r = circle.radius_m
+    edge = d * cfg.mask_edge_sigma_px / focal_px
+    depth = r * cfg.noise.sigma_z_m(d) / d / math.sqrt(max(n_eff, 1.0)) * 1.25
+    occl = r * max(0.0, _FULL_FILL - fill) * 0.5
+    return math.sqrt(edge * edge + depth * depth + occl * occl)
+
+
+def _recommend(out: AppleEstimate, sphere: SphereFit | None, pc: CircleEstimate, pc_sigma: float,
+               border: bool) -> None:
+    s_ok = sphere is not None and sphere.ok and np.isfinite(sphere.radius_sigma_m)
+    c_ok = np.isfinite(pc.radius_m) and not border
+    if s_ok and c_ok:
+        s_sig = max(sphere.radius_sigma_m, 1e-5)
+        ws, wc = 1.0 / s_sig**2, 1.0 / max(pc_sigma, 1e-5) ** 2
+        w = ws / (ws + wc)
+        out.center = w * sphere.center + (1 - w) * pc.center
+        out.radius = float(w * sphere.radius + (1 - w) * pc.radius_m)
+        out.radius_sigma = float(1.0 / math.sqrt(ws + wc))
+        out.method = "weighted"
+        gap = abs(sphere.radius - pc.radius_m) / math.sqrt(s_sig**2 + pc_sigma**2)
+        out.method_reason = (f"inverse-variance: sphere {sphere.radius * 1e3:.1f}+-{s_sig * 1e3:.1f} mm "
+                             f"(cap {out.cap_angle_deg:.0f} deg, inliers {sphere.inlier_ratio:.2f}), "
+                             f"perspective circle {pc.radius_m * 1e3:.1f}+-{pc_sigma * 1e3:.1f} mm; "
+                             f"sphere weight {w:.2f}; disagreement {gap:.1f} sigma")
+    elif s_ok:
+        out.center, out.radius, out.radius_sigma = sphere.center.copy(), sphere.radius, sphere.radius_sigma_m
+        out.method = "sphere"
+        out.method_reason = ("mask touches the image border: its circle is truncated" if border
+                             else "no perspective circle")
+    elif c_ok:
+        out.center, out.radius, out.radius_sigma = pc.center.copy(), pc.radius_m, pc_sigma
+        out.method = "circle_pc"
+        out.method_reason = "no sphere fit: " + (sphere.status if sphere is not None else "too few depth points")
+
+
+def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIntrinsics,
+                  kp: np.ndarray | None, cfg: GeometryConfig) -> AppleEstimate:
+    out = AppleEstimate(index=index)
+    n_px = int(mask.sum())
+    if n_px == 0:
+        out.status = "empty_mask"
+        return out
+    out.touches_border = _touches_border(mask, cfg.border_margin_px)
+    out.circle_px = enclosing_circle_px(mask)
+    if n_px < cfg.min_mask_px:
+        out.status = "tiny_mask"
+        return out
+    thesis = thesis_circle(mask, depth_m, k, circle_px=out.circle_px)
+    if not np.isfinite(thesis.radius_m):
+        out.status = "no_valid_depth"
+        return out
+    out.circle_center, out.circle_radius = thesis.center, thesis.radius_m
+
+    # Points: eroded mask (flying pixels sit on the edge) when enough survive, then a depth gate.
+    u, v, z = mask_pixels(mask, depth_m)
+    if cfg.edge_erode_px > 0:
+        inner = erode(mask, cfg.edge_erode_px)
+        ui, vi, zi = mask_pixels(inner, depth_m)
+        if len(zi) >= cfg.min_points:
+            u, v, z = ui, vi, zi
+    if len(z) < cfg.min_circle_points:
+        out.status = "too_few_points"
+        return out
+    noise = cfg.noise
+    z_med = float(np.median(z))
+    keep = depth_gate(z, half_width_m=cfg.radius_max_m + cfg.depth_gate_sigma * noise.sigma_z_m(z_med))
+    pts = backproject(u[keep], v[keep], z[keep], k)
+    if cfg.statistical_outlier_removal and len(pts) > cfg.min_points:
+        pts = pts[statistical_outliers(pts, neighbors=cfg.sor_neighbors, std_ratio=cfg.sor_std_ratio)]
+    out.n_points = len(pts)
+
+    outline = mask_outline(mask)
+    fill = n_px / max(math.pi * out.circle_px[2] ** 2, 1.0)
+    n_eff = max(len(pts) / cfg.noise_correlation_px, 1.0)
+    pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=cfg.circle_edge_px)
+    out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
+    pc_sigma = (_circle_sigma(pc, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx)
+                if np.isfinite(pc.radius_m) else math.nan)
+
+    sphere: SphereFit | None = None
+    if len(pts) >= cfg.min_points:
+        fit_pts = pts
+        rng = np.random.default_rng(cfg.seed + index)
+        if len(pts) > cfg.max_refine_points:
+            fit_pts = pts[rng.choice(len(pts), cfg.max_refine_points, replace=False)]
+        threshold = max(cfg.inlier_min_m, cfg.inlier_sigma * noise.sigma_z_m(z_med))
+        sphere = fit_sphere(fit_pts, radius_min_m=cfg.radius_min_m, radius_max_m=cfg.radius_max_m,
+                            inlier_threshold_m=threshold, max_trials=cfg.ransac_max_trials,
+                            stop_probability=cfg.ransac_stop_probability, batch_size=cfg.ransac_batch,
+                            refine_iterations=cfg.refine_iterations, max_ransac_points=cfg.max_points,
+                            residual=cfg.residual, covariance_inflation=len(fit_pts) / n_eff, rng=rng)
+        if sphere.ok:
+            out.sphere_center, out.sphere_radius = sphere.center.copy(), sphere.radius
+            out.sphere_radius_sigma, out.sphere_rms_m = sphere.radius_sigma_m, sphere.rms_m
+            out.inlier_ratio = sphere.inlier_ratio
+            out.cap_angle_deg = _cap_angle_deg(fit_pts[sphere.inliers], sphere.center)
+            out.disagreement_m = sphere.radius - thesis.radius_m
+        out.sphere_status = sphere.status
+
+    _recommend(out, sphere, pc, pc_sigma, out.touches_border)
+    if sphere is None:
+        out.status = "too_few_points"
+    elif not sphere.ok:
+        out.status = "sphere_failed"
+    elif out.touches_border:
+        out.status = "touches_border"
+    if not np.isfinite(out.radius) and out.status == "ok":
+        out.status = "no_estimate"
+
+    out.theta = thesis_theta(kp)
+    if kp is not None and np.isfinite(out.radius):
+        out.axis, out.axis_status, out.stem_point, out.base_point = stem_axis(kp, k, out.center, out.radius)
+    elif kp is not None:
+        from applefit.geometry.axis import axis_status
+
+        out.axis_status = axis_status(kp)
+    return out
 
 
 def estimate_apples(depth: Any, intrinsics: CameraIntrinsics, masks: Any, keypoints: Any = None,
                     depth_scale: float = 0.001, **options: Any) -> list[AppleEstimate]:
-    raise NotImplementedError
+    """Measure every masked apple; one :class:`AppleEstimate` per mask, in mask order.
+
+    ``depth``: (H, W) uint16 in units of ``depth_scale`` metres, or float metres; 0/NaN/inf are
+    invalid. ``masks``: (N, H, W) bool or a list of (H, W) bool. ``keypoints``: None or (N, 3, 3)
+    rows stem, base_left, base_right, columns u, v, confidence (<= 0: not visible).
+    ``options``: any :class:`~applefit.geometry.config.GeometryConfig` field, or ``config=``.
+    Bad arguments raise :class:`~applefit.errors.InputError`; a bad apple gets a ``status``.
+    """
+    cfg = _config(dict(options))
+    depth = _check_depth(depth, intrinsics, depth_scale)
+    stack = _check_masks(masks, intrinsics.shape)
+    kps = _check_keypoints(keypoints, len(stack))
+    depth_m = depth_to_metres(depth, depth_scale)
+    return [_estimate_one(i, stack[i], depth_m, intrinsics, None if kps is None else kps[i], cfg)
+            for i in range(len(stack))]
+
+
+def estimate_points(points_m: Sequence[float] | np.ndarray, **options: Any) -> SphereFit:
+    """Robust sphere fit of an (N, 3) cloud with the configured prior and a noise-following threshold."""
+    cfg = _config(dict(options))
+    pts = np.asarray(points_m, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"points must be (N, 3), got {pts.shape}")
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    z = float(np.median(pts[:, 2])) if len(pts) else 1.0
+    threshold = max(cfg.inlier_min_m, cfg.inlier_sigma * cfg.noise.sigma_z_m(z))
+    return fit_sphere(pts, radius_min_m=cfg.radius_min_m, radius_max_m=cfg.radius_max_m, inlier_threshold_m=threshold,
+                      max_trials=cfg.ransac_max_trials, stop_probability=cfg.ransac_stop_probability,
+                      batch_size=cfg.ransac_batch, refine_iterations=cfg.refine_iterations,
+                      max_ransac_points=cfg.max_points, residual=cfg.residual, rng=cfg.seed)

@@ -40,6 +40,9 @@ class AppleEstimate:
     sphere_radius: float = float("nan")
     sphere_radius_sigma: float = float("nan")
     sphere_rms_m: float = float("nan")
+    # Sphere fit outcome: "ok", "radius_at_min"/"radius_at_max" (refit at the prior's bound),
+    # "ransac_failed", "too_few_points", or "none" (not attempted).
+    sphere_status: str = "none"
     # Thesis method: minimum enclosing circle scaled by the median mask depth.
     circle_center: np.ndarray = field(default_factory=_nan3)
     circle_radius: float = float("nan")

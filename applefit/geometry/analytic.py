@@ -1,0 +1,74 @@
+"""Analytic sphere scenes with exact truth, for tests and the geometry bench.
+
+Depth is the exact ray-sphere intersection per pixel center; optional noise follows the
+depth noise model along the optical axis. Keypoints follow the synth definition: stem =
+image of C + R a; base_left/right = images of C - R cos45 a -/+ R sin45 u, u the unit vector
+perpendicular to the axis and the viewing ray (left = smaller image u).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from applefit.camera import CameraIntrinsics
+from applefit.geometry.noise import DepthNoiseModel
+
+
+def sphere_depth(intrinsics: CameraIntrinsics, center: np.ndarray, radius_m: float) -> np.ndarray:
+    """(H, W) float depth Z (metres) of a sphere, NaN where its rays miss it."""
+    k = intrinsics
+    v, u = np.mgrid[0:k.height, 0:k.width].astype(np.float64)
+    d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1)  # z-component 1: t = Z
+    c = np.asarray(center, float)
+    a = (d * d).sum(-1)
+    b = d @ c
+    disc = b * b - a * (c @ c - radius_m * radius_m)
+    z = (b - np.sqrt(np.maximum(disc, 0.0))) / a
+    z[(disc < 0) | (z <= 0)] = np.nan
+    return z
+
+
+def add_depth_noise(depth_m: np.ndarray, *, rng: np.random.Generator, noise: DepthNoiseModel | None = None,
+                    scale: float = 1.0, correlation_px: float = 0.0) -> np.ndarray:
+    """Depth plus Gaussian error sigma_z(z) * scale; optionally spatially correlated (box-blurred field)."""
+    noise = noise or DepthNoiseModel()
+    field = rng.standard_normal(depth_m.shape)
+    if correlation_px > 1:
+        import cv2
+
+        w = int(round(correlation_px))
+        field = cv2.blur(field, (w, w)) * w  # unit variance again after averaging w*w samples
+    return depth_m + field * noise.sigma_z_m(np.nan_to_num(depth_m, nan=1.0)) * scale
+
+
+def perpendicular_in_view(center: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Unit vector perpendicular to the axis and the viewing ray of the center."""
+    u = np.cross(np.asarray(axis, float), np.asarray(center, float))
+    n = np.linalg.norm(u)
+    if n < 1e-12:
+        return np.array([1.0, 0.0, 0.0])
+    return u / n
+
+
+def sphere_keypoints(intrinsics: CameraIntrinsics, center: np.ndarray, radius_m: float, axis: np.ndarray,
+                     *, visibility: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np.ndarray:
+    """(3, 3) keypoints [u, v, confidence] (stem, base_left, base_right) by the synth definition."""
+    c = np.asarray(center, float)
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    uvec = perpendicular_in_view(c, a)
+    s45 = math.sqrt(0.5)
+    pts = np.stack([c + radius_m * a, c - radius_m * s45 * a + radius_m * s45 * uvec,
+                    c - radius_m * s45 * a - radius_m * s45 * uvec])
+    uv = intrinsics.project(pts)
+    if uv[1, 0] > uv[2, 0]:  # left = smaller u
+        uv[[1, 2]] = uv[[2, 1]]
+    return np.column_stack([uv, np.asarray(visibility, float)])
+
+
+def point_visible(center: np.ndarray, point: np.ndarray) -> bool:
+    """True if a point on the sphere faces the camera (its outward normal points at the camera)."""
+    c = np.asarray(center, float)
+    p = np.asarray(point, float)
+    return bool((p - c) @ (-p) > 0)

@@ -1,0 +1,99 @@
+"""Stem axis: keypoints lifted to 3D on the fitted sphere, and the thesis's 2D angle theta.
+
+Keypoint rows are stem, base_left, base_right; columns u, v (pixels), confidence (<= 0 or NaN:
+not visible). A stem is thin and base points often lie where the depth is missing or belongs to
+something else, so each keypoint's 3D point is where its viewing ray meets the fitted sphere
+(front intersection), or, if the ray misses, the sphere point closest to the ray.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from applefit.camera import CameraIntrinsics
+
+STEM, BASE_LEFT, BASE_RIGHT = 0, 1, 2
+_COS45 = math.sqrt(0.5)
+
+
+def visible(keypoints: np.ndarray) -> np.ndarray:
+    """(3,) bool: which of stem, base_left, base_right are usable."""
+    kp = np.asarray(keypoints, float)
+    return np.isfinite(kp).all(axis=1) & (kp[:, 2] > 0)
+
+
+def axis_status(keypoints: np.ndarray | None) -> str:
+    """Thesis visibility case: "stem_and_base", "stem_only", "base_only" or "none" (base = both base points)."""
+    if keypoints is None:
+        return "none"
+    vis = visible(keypoints)
+    stem, base = bool(vis[STEM]), bool(vis[BASE_LEFT] and vis[BASE_RIGHT])
+    return {(True, True): "stem_and_base", (True, False): "stem_only", (False, True): "base_only"}.get(
+        (stem, base), "none")
+
+
+def thesis_theta(keypoints: np.ndarray | None) -> float:
+    """theta = atan2(dx, dy), dx = u_stem - u_mid, dy = -(v_stem - v_mid); 0.0 unless stem and base are seen."""
+    if axis_status(keypoints) != "stem_and_base":
+        return 0.0
+    kp = np.asarray(keypoints, float)
+    mid_u = 0.5 * (kp[BASE_LEFT, 0] + kp[BASE_RIGHT, 0])
+    mid_v = 0.5 * (kp[BASE_LEFT, 1] + kp[BASE_RIGHT, 1])
+    dx = kp[STEM, 0] - mid_u
+    dy = -(kp[STEM, 1] - mid_v)
+    return float(math.atan2(dx, dy))
+
+
+def lift_to_sphere(rays: np.ndarray, center: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unit rays (K, 3) from the camera center -> (points (K, 3), hit (K,) bool) on the sphere.
+
+    A hit is the front (nearest) intersection; a miss gives the sphere point closest to the ray.
+    """
+    c = np.asarray(center, float)
+    b = rays @ c
+    disc = b * b - (c @ c - radius_m * radius_m)
+    hit = (disc >= 0) & (b > 0)
+    t = b - np.sqrt(np.maximum(disc, 0.0))
+    front = rays * t[:, None]
+    nearest = rays * np.maximum(b, 0.0)[:, None]  # point of the ray closest to the center
+    off = nearest - c
+    norm = np.linalg.norm(off, axis=1, keepdims=True)
+    closest = c + radius_m * off / np.maximum(norm, 1e-12)
+    return np.where(hit[:, None], front, closest), hit
+
+
+def stem_axis(keypoints: np.ndarray | None, intrinsics: CameraIntrinsics, center: np.ndarray,
+              radius_m: float) -> tuple[np.ndarray | None, str, np.ndarray, np.ndarray]:
+    """3D axis (unit, base -> stem, through ``center``), status, stem point and base point (NaN if unseen).
+
+    The stem gives a = (S - C)/|S - C|; the base midpoint M = C - R cos45 a gives a = (C - M)/|C - M|;
+    with both, the two unit vectors are averaged. The base point returned is C - R a.
+    """
+    nan3 = np.full(3, np.nan)
+    status = axis_status(keypoints)
+    if status == "none" or not (np.all(np.isfinite(center)) and np.isfinite(radius_m)):
+        return None, status, nan3, nan3
+    kp = np.asarray(keypoints, float)
+    rays = intrinsics.rays(kp[:, 0], kp[:, 1])
+    pts, _ = lift_to_sphere(rays, center, radius_m)
+    votes = []
+    stem_pt = nan3
+    if status in ("stem_and_base", "stem_only"):
+        stem_pt = pts[STEM]
+        votes.append(stem_pt - center)
+    if status in ("stem_and_base", "base_only"):
+        mid = 0.5 * (pts[BASE_LEFT] + pts[BASE_RIGHT])
+        votes.append(center - mid)
+    units = [v / n for v in votes if (n := np.linalg.norm(v)) > 1e-12]
+    if not units:
+        return None, status, nan3, nan3
+    axis = np.sum(units, axis=0)
+    norm = np.linalg.norm(axis)
+    if norm < 1e-9:
+        return None, status, nan3, nan3
+    axis = axis / norm
+    if not np.all(np.isfinite(stem_pt)):
+        stem_pt = center + radius_m * axis
+    return axis, status, stem_pt, center - radius_m * axis

@@ -1,0 +1,137 @@
+"""Circle methods: the thesis's minimum enclosing circle, and its perspective-correct variant.
+
+Thesis (ch. 5.1 and 7.3.2): OpenCV's minimum enclosing circle of the mask gives the center
+(u, v) and rad_px; Z is the median valid depth in the mask; X = (u - cx) Z / fx,
+Y = (v - cy) Z / fy and radius = rad_px Z / fx.
+
+That is exact only for a sphere on the optical axis whose depth is its center's. In truth
+the silhouette is the cone from the camera tangent to the sphere (half-angle alpha,
+sin alpha = R / D, D the center's distance), which is an ellipse off-axis, and the median
+depth lies on the front surface, about 0.7 R nearer than the center. The perspective-correct
+variant measures alpha in a virtual camera turned to look along the cone axis (there the
+silhouette is a circle), then solves for the D at which a sphere tangent to that cone puts
+its front surface at each measured depth (median over the pixels).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from applefit.camera import CameraIntrinsics
+
+
+def _nan3() -> np.ndarray:
+    return np.full(3, np.nan)
+
+
+@dataclass(slots=True)
+class CircleEstimate:
+    """A circle-method result; NaN where it could not be computed."""
+
+    center: np.ndarray = field(default_factory=_nan3)
+    radius_m: float = float("nan")
+    u_px: float = float("nan")
+    v_px: float = float("nan")
+    radius_px: float = float("nan")
+    depth_m: float = float("nan")
+
+
+def mask_outline(mask: np.ndarray) -> np.ndarray:
+    """(K, 2) float32 (u, v) pixel centers on the outer outline of every blob of ``mask``."""
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2), np.float32)
+    return np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float32)
+
+
+def enclosing_circle_px(mask: np.ndarray) -> tuple[float, float, float]:
+    """OpenCV minimum enclosing circle of the mask: (u, v, radius) in pixels (NaN if empty)."""
+    outline = mask_outline(mask)
+    if len(outline) == 0:
+        return (math.nan, math.nan, math.nan)
+    (u, v), rad = cv2.minEnclosingCircle(outline)
+    return (float(u), float(v), float(rad))
+
+
+def thesis_circle(mask: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics, *,
+                  circle_px: tuple[float, float, float] | None = None) -> CircleEstimate:
+    """The thesis method, exactly its formulas. ``depth_m`` is metres with NaN where invalid."""
+    u, v, rad = circle_px if circle_px is not None else enclosing_circle_px(mask)
+    vals = depth_m[mask]
+    vals = vals[np.isfinite(vals)]
+    if not np.isfinite(rad) or vals.size == 0:
+        return CircleEstimate(u_px=u, v_px=v, radius_px=rad)
+    z = float(np.median(vals))
+    k = intrinsics
+    center = np.array([(u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z])
+    return CircleEstimate(center=center, radius_m=rad * z / k.fx, u_px=u, v_px=v, radius_px=rad, depth_m=z)
+
+
+def _basis(axis: np.ndarray) -> np.ndarray:
+    """Rotation whose third row is ``axis`` (unit): camera -> virtual camera looking along it."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(helper, axis)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    return np.stack([e1, e2, axis])
+
+
+def tangent_cone(outline_px: np.ndarray, intrinsics: CameraIntrinsics, *, start_px: tuple[float, float],
+                 edge_px: float = 0.0, iterations: int = 3) -> tuple[np.ndarray, float]:
+    """Smallest cone from the camera center holding the outline's rays: (unit axis (3,), half-angle rad).
+
+    In a virtual camera looking along the axis the cone's image is a circle, so OpenCV's
+    enclosing circle of the gnomonic projection is exact there; two or three re-centrings
+    converge (the off-axis error is second order). ``edge_px`` widens the cone by that many
+    pixels of the real camera (outline pixel centers lie inside the true silhouette).
+    """
+    k = intrinsics
+    rays = np.column_stack([(outline_px[:, 0] - k.cx) / k.fx, (outline_px[:, 1] - k.cy) / k.fy,
+                            np.ones(len(outline_px))])
+    axis = np.array([(start_px[0] - k.cx) / k.fx, (start_px[1] - k.cy) / k.fy, 1.0])
+    axis /= np.linalg.norm(axis)
+    scale = float(k.fx)  # keep float32 coordinates near pixel magnitudes for OpenCV
+    tan_a = math.nan
+    for _ in range(iterations):
+        rot = _basis(axis)
+        q = rays @ rot.T
+        g = (q[:, :2] / q[:, 2:3] * scale).astype(np.float32)
+        (gx, gy), rho = cv2.minEnclosingCircle(g)
+        axis = rot.T @ np.array([gx / scale, gy / scale, 1.0])
+        axis /= np.linalg.norm(axis)
+        tan_a = rho / scale
+    # A pixel at the cone axis subtends 1/f; farther off-axis it subtends less of the cone (cos^2).
+    cos_off = axis[2]
+    tan_a += edge_px / k.fx * cos_off * cos_off
+    return axis, math.atan(tan_a)
+
+
+def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics: CameraIntrinsics, *,
+                       start_px: tuple[float, float], edge_px: float = 0.0) -> CircleEstimate:
+    """Sphere tangent to the mask's silhouette cone whose front surface meets the measured depths.
+
+    ``points_m`` (N, 3) are the mask's back-projected (outlier-free) points. For a ray at angle
+    beta from the cone axis, a sphere of center distance D and cone half-angle alpha has its
+    front surface at range D (cos beta - sqrt(sin^2 alpha - sin^2 beta)); each point gives a D,
+    the median is kept.
+    """
+    if len(outline_px) == 0 or len(points_m) == 0:
+        return CircleEstimate()
+    axis, alpha = tangent_cone(outline_px, intrinsics, start_px=start_px, edge_px=edge_px)
+    t = np.linalg.norm(points_m, axis=1)
+    cos_b = np.clip(points_m @ axis / t, -1.0, 1.0)
+    sin2_b = 1.0 - cos_b * cos_b
+    sin_a = math.sin(alpha)
+    g = cos_b - np.sqrt(np.maximum(sin_a * sin_a - sin2_b, 0.0))
+    ok = g > 1e-6
+    if not ok.any():
+        return CircleEstimate()
+    dist = float(np.median(t[ok] / g[ok]))
+    center = dist * axis
+    u, v = intrinsics.project(center)
+    return CircleEstimate(center=center, radius_m=dist * sin_a, u_px=float(u), v_px=float(v),
+                          radius_px=float(math.tan(alpha) * intrinsics.fx), depth_m=float(center[2]))

@@ -1,0 +1,85 @@
+"""Parameters of the geometry (the ``geometry:`` section of config/applefit.yaml)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from applefit.errors import ConfigError
+from applefit.geometry.noise import DepthNoiseModel
+
+
+@dataclass(frozen=True, slots=True)
+class GeometryConfig:
+    """Defaults of :func:`applefit.estimate_apples`; every field can be passed as a keyword option."""
+
+    # Radius prior of an apple (metres); the sphere fit never leaves it.
+    radius_min_m: float = 0.020
+    radius_max_m: float = 0.060
+    # Mask / point count limits below which an apple gets a status instead of a value.
+    min_mask_px: int = 20
+    min_points: int = 30
+    min_circle_points: int = 5
+    # Pixels within this distance of the image edge make the mask "touch the border".
+    border_margin_px: int = 1
+    # Erode the mask this many pixels before back-projecting (drops flying pixels at the edge)
+    # when at least min_points survive.
+    edge_erode_px: int = 1
+    # Depth gate around the median mask depth: radius_max_m + depth_gate_sigma * sigma_z.
+    depth_gate_sigma: float = 4.0
+    # RANSAC on at most this many points; the final least squares on at most max_refine_points.
+    max_points: int = 2000
+    max_refine_points: int = 10000
+    ransac_max_trials: int = 1000
+    ransac_batch: int = 32
+    ransac_stop_probability: float = 0.999
+    # Inlier threshold = max(inlier_min_m, inlier_sigma * sigma_z(median depth)).
+    inlier_sigma: float = 3.0
+    inlier_min_m: float = 0.0015
+    refine_iterations: int = 15
+    # Least-squares residual: "ray" (along the viewing ray: the maximum-likelihood choice for
+    # stereo depth, unbiased on small caps) or "orthogonal" (|p - c| - r).
+    residual: str = "ray"
+    # Optional open3d statistical outlier removal before the fit (slower; RANSAC is robust anyway).
+    statistical_outlier_removal: bool = False
+    sor_neighbors: int = 16
+    sor_std_ratio: float = 2.5
+    # Depth noise model (D435 defaults; see applefit.geometry.noise).
+    sigma_disparity_px: float = 0.08
+    baseline_m: float = 0.050
+    depth_focal_px: float = 424.0
+    # Depth noise is spatially correlated: about one independent sample per this many pixels
+    # (used only to turn least-squares covariances into honest 1-sigma values).
+    noise_correlation_px: float = 25.0
+    # 1-sigma error of a mask's boundary in pixels (segmentation + rasterisation).
+    mask_edge_sigma_px: float = 0.5
+    # The perspective-correct circle widens the cone by this many pixels: outline pixel
+    # centers lie inside the true silhouette.
+    circle_edge_px: float = 0.0
+    # Random seed of the RANSAC sampling (results are deterministic).
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.radius_min_m < self.radius_max_m:
+            raise ConfigError(
+                f"geometry radius prior needs 0 < radius_min_m < radius_max_m, got {self.radius_min_m}, {self.radius_max_m}")
+        for name in ("min_points", "max_points", "max_refine_points", "ransac_max_trials", "ransac_batch"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"geometry {name} must be >= 1, got {getattr(self, name)}")
+        if self.min_points < 4:
+            raise ConfigError(f"geometry min_points must be >= 4 (a sphere has 4 parameters), got {self.min_points}")
+        if not 0 < self.ransac_stop_probability < 1:
+            raise ConfigError(f"geometry ransac_stop_probability must be in (0, 1), got {self.ransac_stop_probability}")
+        for name in ("inlier_sigma", "inlier_min_m", "sigma_disparity_px", "baseline_m", "depth_focal_px",
+                     "noise_correlation_px", "depth_gate_sigma"):
+            if not float(getattr(self, name)) > 0:
+                raise ConfigError(f"geometry {name} must be > 0, got {getattr(self, name)}")
+        if self.residual not in ("ray", "orthogonal"):
+            raise ConfigError(f"geometry residual must be 'ray' or 'orthogonal', got {self.residual!r}")
+        if self.edge_erode_px < 0 or self.border_margin_px < 0 or self.mask_edge_sigma_px < 0:
+            raise ConfigError("geometry edge_erode_px, border_margin_px and mask_edge_sigma_px must be >= 0")
+
+    @property
+    def noise(self) -> DepthNoiseModel:
+        """The depth noise model these parameters describe."""
+        return DepthNoiseModel(sigma_disparity_px=self.sigma_disparity_px, baseline_m=self.baseline_m,
+                               focal_px=self.depth_focal_px)

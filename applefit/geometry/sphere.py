@@ -1,0 +1,321 @@
+"""Sphere fitting: minimal 4-point solves (batched), Taubin algebraic fit, geometric least squares.
+
+Parameters of a sphere are ``(cx, cy, cz, r)`` in metres. :class:`SphereModel` is the
+RANSAC model (see :mod:`applefit.geometry.ransac`); :func:`fit_sphere` is the whole robust
+pipeline: RANSAC with a radius prior -> Taubin fit on the inliers -> orthogonal-distance
+Gauss-Newton/Levenberg-Marquardt -> refit at the prior's bound if the radius left it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from applefit.geometry.ransac import ransac
+
+
+def _nan4() -> np.ndarray:
+    return np.full(4, np.nan)
+
+
+def sphere_from_4_points(samples: np.ndarray, *, rel_eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres through 4 points each: (H, 4, 3) -> params (H, 4), valid (H,).
+
+    Subtracting the first point leaves the linear system 2 d_i . x = |d_i|^2 (i = 1..3),
+    solved in closed form (Cramer's rule with cross products) so that a degenerate
+    sample marks itself invalid instead of raising.
+    """
+    p0 = samples[:, 0, :]
+    d = samples[:, 1:, :] - p0[:, None, :]  # (H, 3, 3) rows d1, d2, d3
+    b = 0.5 * (d * d).sum(axis=2)  # (H, 3)
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (d[:, i].T for i in range(3))
+    # Cross products of the rows (np.cross is slow for small batches).
+    c12 = np.stack([by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx], axis=1)
+    c20 = np.stack([cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax], axis=1)
+    c01 = np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=1)
+    det = ax * c12[:, 0] + ay * c12[:, 1] + az * c12[:, 2]
+    scale = np.sqrt(b[:, 0] * b[:, 1] * b[:, 2] * 8.0)  # |d1| |d2| |d3|
+    valid = np.abs(det) > rel_eps * scale
+    safe = np.where(valid, det, 1.0)
+    x = (b[:, 0:1] * c12 + b[:, 1:2] * c20 + b[:, 2:3] * c01) / safe[:, None]
+    params = np.empty((len(samples), 4))
+    params[:, :3] = p0 + x
+    params[:, 3] = np.sqrt((x * x).sum(axis=1))
+    return params, valid
+
+
+def sphere_residuals(params: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Absolute orthogonal distances of ``points`` (N, 3) to one sphere (4,)."""
+    return np.abs(np.linalg.norm(points - params[:3], axis=1) - params[3])
+
+
+def taubin_sphere(points: np.ndarray) -> np.ndarray | None:
+    """Taubin's algebraic sphere fit (nearly unbiased on small caps, unlike Kasa's), (N, 3) -> (4,).
+
+    Minimises sum(F^2) / sum(|grad F|^2) for F = A|q|^2 + B.q + E over centred points q;
+    with centred data the constraint is diagonal, so the generalised eigenproblem reduces
+    to a 4x4 symmetric one. Returns None for degenerate (planar or too few) points.
+    """
+    if len(points) < 4:
+        return None
+    mean = points.mean(axis=0)
+    q = points - mean
+    z = (q * q).sum(axis=1)
+    zbar = float(z.mean())
+    if not zbar > 0:
+        return None
+    x = np.empty((len(points), 4))  # columns: A, B (3); E eliminated by centring
+    x[:, 0] = z - zbar
+    x[:, 1:] = q
+    m = x.T @ x / len(points)
+    nd = np.array([4.0 * zbar, 1.0, 1.0, 1.0])
+    s = 1.0 / np.sqrt(nd)
+    w, v = np.linalg.eigh(m * s[:, None] * s[None, :])
+    a = v[:, 0] * s  # smallest eigenvalue
+    if abs(a[0]) < 1e-12 * np.linalg.norm(a):
+        return None  # a plane: infinite radius
+    center = mean - a[1:] / (2.0 * a[0])
+    r2 = float(a[1:] @ a[1:]) / (4.0 * a[0] ** 2) + zbar
+    if not r2 > 0:
+        return None
+    return np.concatenate([center, [math.sqrt(r2)]])
+
+
+def _lm(fun, x0: np.ndarray, *, iterations: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Levenberg-Marquardt for small parameter vectors; ``fun(x) -> (residuals (N,), jacobian (N, k))``.
+
+    Returns the solution, (J^T J)^-1 at it (None if singular) and its residuals.
+    """
+    x = np.array(x0, dtype=float)
+    res, jac = fun(x)
+    cost = float(res @ res)
+    lam = 1e-4
+    for _ in range(iterations):
+        jtj = jac.T @ jac
+        g = jac.T @ res
+        diag = np.diag(np.diag(jtj) + 1e-18)
+        for _ in range(8):
+            try:
+                step = np.linalg.solve(jtj + lam * diag, -g)
+            except np.linalg.LinAlgError:
+                step = None
+                break
+            res_new, jac_new = fun(x + step)
+            cost_new = float(res_new @ res_new)
+            if np.isfinite(cost_new) and cost_new <= cost:
+                break
+            lam *= 10.0
+        else:
+            step = None
+        if step is None:
+            break
+        x, res, jac = x + step, res_new, jac_new
+        lam = max(lam * 0.1, 1e-9)
+        done = cost - cost_new <= 1e-6 * cost or float(np.abs(step).max()) < 1e-7  # 0.1 micrometre
+        cost = cost_new
+        if done:
+            break
+    try:
+        inv = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        inv = None
+    return x, inv, res
+
+
+def _orthogonal(points: np.ndarray, fixed_radius: float | None):
+    def fun(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = points - x[:3]
+        n = np.sqrt(np.einsum("ij,ij->i", d, d))
+        n = np.maximum(n, 1e-12)
+        r = x[3] if fixed_radius is None else fixed_radius
+        jac = np.empty((len(points), 4 if fixed_radius is None else 3))
+        jac[:, :3] = -d / n[:, None]
+        if fixed_radius is None:
+            jac[:, 3] = -1.0
+        return n - r, jac
+    return fun
+
+
+def _ray(points: np.ndarray, origin: np.ndarray, fixed_radius: float | None):
+    """Residuals along the viewing rays: measured range minus the range where the ray meets the sphere.
+
+    ``points`` are relative to ``origin`` (the camera center expressed in the same local frame).
+    Rays that graze or miss the sphere are clamped at a grazing angle of about 84 degrees: their
+    depth is unreliable anyway and the clamp keeps the derivatives finite.
+    """
+    rel = points - origin
+    t = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    u = rel / t[:, None]
+
+    def fun(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c = x[:3] - origin
+        r = x[3] if fixed_radius is None else fixed_radius
+        b = u @ c
+        s = np.sqrt(np.maximum(b * b - (c @ c - r * r), (0.1 * r) ** 2))
+        res = t - b + s
+        # residual = t - (b - s): d/dc = u (b/s - 1) - c/s, d/dr = r/s
+        inv_s = 1.0 / s
+        jc = u * (b * inv_s - 1.0)[:, None] - np.outer(inv_s, c)
+        jac = jc if fixed_radius is not None else np.column_stack([jc, r * inv_s])
+        return res, jac
+    return fun
+
+
+def refine_sphere(points: np.ndarray, params: np.ndarray, *, iterations: int = 15,
+                  fixed_radius: float | None = None, residual: str = "ray",
+                  camera: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Geometric least squares (Levenberg-Marquardt) of a sphere from ``params`` (4,).
+
+    ``residual="orthogonal"``: orthogonal distance |p - c| - r. ``residual="ray"``: distance
+    along the viewing ray from ``camera`` (default the origin), the maximum-likelihood residual
+    for stereo depth, whose error is along the ray; orthogonal distances with that noise
+    shrink the radius on small caps (measured: about -6.8 mm on a 30 degree cap of a 40 mm
+    sphere with 2 mm depth noise, versus 0.0 mm along the ray).
+    With ``fixed_radius`` only the center moves (a constrained refit at a prior bound).
+    Returns the parameters (4,), (J^T J)^-1 and the residuals.
+    """
+    if residual == "orthogonal":
+        fun = _orthogonal(points, fixed_radius)
+    elif residual == "ray":
+        fun = _ray(points, np.zeros(3) if camera is None else np.asarray(camera, float), fixed_radius)
+    else:
+        raise ValueError(f"residual must be 'ray' or 'orthogonal', got {residual!r}")
+    x0 = np.asarray(params[:3] if fixed_radius is not None else params[:4], dtype=float)
+    x, inv, res = _lm(fun, x0, iterations=iterations)
+    if fixed_radius is not None:
+        x = np.concatenate([x, [fixed_radius]])
+        if inv is not None:
+            full = np.zeros((4, 4))
+            full[:3, :3] = inv
+            inv = full
+    return x, inv, res
+
+
+@dataclass(slots=True)
+class SphereModel:
+    """RANSAC model of a sphere with a radius prior (metres); see :mod:`applefit.geometry.ransac`."""
+
+    radius_min_m: float = 0.0
+    radius_max_m: float = math.inf
+    min_samples: int = 4
+
+    def _in_prior(self, r: np.ndarray) -> np.ndarray:
+        return (r >= self.radius_min_m) & (r <= self.radius_max_m)
+
+    def estimate_batch(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        params, valid = sphere_from_4_points(samples)
+        return params, valid & self._in_prior(params[:, 3])
+
+    def residuals_batch(self, params: np.ndarray, data: np.ndarray) -> np.ndarray:
+        # |p - c|^2 through one matrix product: the (H, N) matrix without an (H, N, 3) temporary.
+        p2 = np.einsum("ij,ij->i", data, data)
+        c = params[:, :3]
+        d2 = p2[None, :] - 2.0 * (c @ data.T) + np.einsum("ij,ij->i", c, c)[:, None]
+        return np.abs(np.sqrt(np.maximum(d2, 0.0)) - params[:, 3:4])
+
+    def estimate(self, data: np.ndarray) -> np.ndarray | None:
+        params = taubin_sphere(data)
+        if params is None or not self._in_prior(np.array([params[3]]))[0]:
+            return None
+        return params
+
+    def residuals(self, params: np.ndarray, data: np.ndarray) -> np.ndarray:
+        return sphere_residuals(params, data)
+
+
+@dataclass(slots=True)
+class SphereFit:
+    """Result of :func:`fit_sphere`. ``status`` is "ok", "radius_at_min", "radius_at_max" or a failure."""
+
+    params: np.ndarray = field(default_factory=_nan4)
+    status: str = "failed"
+    inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    radius_sigma_m: float = float("nan")
+    rms_m: float = float("nan")
+    n_trials: int = 0
+    unconstrained_radius_m: float = float("nan")
+
+    @property
+    def center(self) -> np.ndarray:
+        return self.params[:3]
+
+    @property
+    def radius(self) -> float:
+        return float(self.params[3])
+
+    @property
+    def inlier_ratio(self) -> float:
+        return float(self.inliers.mean()) if self.inliers.size else float("nan")
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("ok", "radius_at_min", "radius_at_max")
+
+
+def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: float = 0.06,
+               inlier_threshold_m: float = 0.003, max_trials: int = 1000, stop_probability: float = 0.999,
+               batch_size: int = 32, refine_iterations: int = 15, max_ransac_points: int = 2000,
+               residual: str = "ray", camera: np.ndarray | None = None, covariance_inflation: float = 1.0,
+               rng: np.random.Generator | int | None = 0) -> SphereFit:
+    """Robust sphere fit of ``points`` (N, 3), metres, camera frame, with a radius prior.
+
+    RANSAC (4-point spheres within the prior) on at most ``max_ransac_points`` points finds
+    the inliers; Taubin's fit on them seeds the least squares (``residual``, see
+    :func:`refine_sphere`); if the radius then leaves the prior, the center is refit with the
+    radius at the violated bound (status "radius_at_min"/"radius_at_max").
+    ``covariance_inflation`` multiplies the least-squares variance: spatially correlated depth
+    noise makes neighbouring points far from independent.
+    """
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4:
+        return SphereFit(status="too_few_points", inliers=np.zeros(len(pts), dtype=bool))
+    rng = np.random.default_rng(rng)
+    origin = pts.mean(axis=0)  # work near the data: the residual matrix's expansion cancels less
+    local = pts - origin
+    cam = (np.zeros(3) if camera is None else np.asarray(camera, float)) - origin
+    model = SphereModel(radius_min_m=radius_min_m, radius_max_m=radius_max_m)
+    sub = local
+    if len(local) > max_ransac_points:
+        sub = local[rng.choice(len(local), size=max_ransac_points, replace=False)]
+    found = ransac(sub, model, residual_threshold=inlier_threshold_m, max_trials=max_trials,
+                   stop_probability=stop_probability, batch_size=batch_size, local_steps=0, rng=rng)
+    if found.params is None:
+        return SphereFit(status="ransac_failed", inliers=np.zeros(len(pts), dtype=bool), n_trials=found.n_trials)
+    inliers = sphere_residuals(found.params, local) < inlier_threshold_m
+    inl = local[inliers]
+    if len(inl) < 4:
+        return SphereFit(status="ransac_failed", inliers=inliers, n_trials=found.n_trials)
+    seed = taubin_sphere(inl)
+    if seed is None or not np.all(np.isfinite(seed)) or not 0.5 * radius_min_m < seed[3] < 2.0 * radius_max_m:
+        seed = found.params
+    params, inv, res = refine_sphere(inl, seed, iterations=refine_iterations, residual=residual, camera=cam)
+    if np.all(np.isfinite(params)):
+        # One local-optimisation pass: the refined sphere usually claims inliers the noisy
+        # minimal sample missed (or drops a few it took).
+        again = sphere_residuals(params, local) < inlier_threshold_m
+        if again.sum() >= 4 and np.count_nonzero(again != inliers) > 0.01 * len(local):
+            inliers, inl = again, local[again]
+            params, inv, res = refine_sphere(inl, params, iterations=refine_iterations, residual=residual,
+                                             camera=cam)
+    status = "ok"
+    unconstrained = float(params[3])
+    sigma_r = float("nan")
+    if inv is not None and np.all(np.isfinite(params)):
+        dof = max(len(res) - 4, 1)
+        sigma_r = float(np.sqrt(max(inv[3, 3], 0.0) * (res @ res) / dof * covariance_inflation))
+    if not np.all(np.isfinite(params)) or not radius_min_m <= params[3] <= radius_max_m:
+        # The prior holds after refinement too: refit the center with the radius at the violated bound.
+        bound = radius_max_m if params[3] > radius_max_m else radius_min_m
+        status = "radius_at_min" if bound == radius_min_m else "radius_at_max"
+        start = params if np.all(np.isfinite(params)) else found.params
+        params, inv, res = refine_sphere(inl, np.concatenate([start[:3], [bound]]), iterations=refine_iterations,
+                                         fixed_radius=bound, residual=residual, camera=cam)
+        # At a bound the data wanted a radius outside the prior: the fit is weak evidence of the size.
+        gap = abs(unconstrained - bound) if np.isfinite(unconstrained) else 0.0
+        sigma_r = float(max(np.nan_to_num(sigma_r), gap, 0.25 * (radius_max_m - radius_min_m)))
+    rms = float(np.sqrt(res @ res / len(res)))
+    params = np.concatenate([params[:3] + origin, params[3:]])
+    return SphereFit(params=params, status=status, inliers=inliers, radius_sigma_m=float(sigma_r), rms_m=rms,
+                     n_trials=found.n_trials, unconstrained_radius_m=unconstrained)

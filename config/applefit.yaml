@@ -1,0 +1,32 @@
+# applefit default parameters: one section per concern; every key mirrors a field of that
+# concern's frozen dataclass (unknown keys are errors). Copy and edit to override.
+
+geometry:
+  # applefit.geometry.GeometryConfig: estimate_apples (sphere fit, circle methods, cross-check)
+  radius_min_m: 0.020          # radius prior of an apple, metres (the sphere fit never leaves it)
+  radius_max_m: 0.060
+  min_mask_px: 20              # smaller masks get status "tiny_mask"
+  min_points: 30               # fewer valid depth points: "too_few_points" (no sphere fit)
+  min_circle_points: 5
+  border_margin_px: 1          # masks this close to the image edge: "touches_border"
+  edge_erode_px: 1             # erode the mask before back-projecting (flying pixels at the edge)
+  depth_gate_sigma: 4.0        # keep |z - median| <= radius_max_m + depth_gate_sigma * sigma_z
+  max_points: 2000             # RANSAC on at most this many points
+  max_refine_points: 10000     # final least squares on at most this many
+  ransac_max_trials: 1000
+  ransac_batch: 32             # hypotheses scored together (one residual matrix)
+  ransac_stop_probability: 0.999
+  inlier_sigma: 3.0            # inlier threshold = max(inlier_min_m, inlier_sigma * sigma_z(range))
+  inlier_min_m: 0.0015
+  refine_iterations: 15
+  residual: ray                # ray (along viewing rays; unbiased for stereo depth) or orthogonal
+  statistical_outlier_removal: false  # open3d statistical outlier removal before the fit
+  sor_neighbors: 16
+  sor_std_ratio: 2.5
+  sigma_disparity_px: 0.08     # D435 depth noise: sigma_z = z^2 sigma_d / (f B)
+  baseline_m: 0.050
+  depth_focal_px: 424.0
+  noise_correlation_px: 25.0   # pixels per independent depth sample (for honest sigmas)
+  mask_edge_sigma_px: 0.5      # 1-sigma error of the mask outline, pixels
+  circle_edge_px: 0.0          # widen the silhouette cone by this many pixels
+  seed: 0
