@@ -162,6 +162,7 @@ def radius_crb_m(
     visible_fraction: float = 1.0,
     correlation_length_px: float = 0.0,
     max_incidence_deg: float = 80.0,
+    subpixel_samples: int = 1,
 ) -> float:
     """Best possible 1-sigma radius precision (metres) for an apple of ``radius_m`` at ``range_m``.
 
@@ -169,16 +170,33 @@ def radius_crb_m(
     centre); its visible cap is sampled on the pixel grid of ``intrinsics`` (depth
     aligned to color, so the color resolution); each pixel has depth noise
     ``noise.sigma_z_m(Z)`` along its ray; ``correlation_length_px`` scales the
-    effective number of points (:func:`correlation_pixels`). Returns inf when the
-    cap has too few pixels to determine a sphere. Double it for the diameter.
+    effective number of points (:func:`correlation_pixels`). ``subpixel_samples``
+    (1, 4, 9, ...) averages the information over sub-pixel positions of the apple,
+    which smooths the pixel-grid steps of far, small caps. Returns inf when the cap
+    has too few pixels to determine a sphere. Double it for the diameter.
     """
-    center = np.array([0.0, 0.0, float(range_m)])
-    pts = visible_cap_points(center, float(radius_m), intrinsics, visible_fraction=visible_fraction,
-                             max_incidence_deg=max_incidence_deg)
-    if len(pts) < 4:
+    per_side = max(1, int(round(math.sqrt(subpixel_samples))))
+    offsets = (np.arange(per_side) / per_side) if per_side > 1 else np.zeros(1)
+    k = correlation_pixels(correlation_length_px)
+    info = np.zeros((4, 4))
+    for du in offsets:
+        for dv in offsets:
+            # Shift the centre by (du, dv) pixels at its range.
+            center = np.array([du * range_m / intrinsics.fx, dv * range_m / intrinsics.fy, float(range_m)])
+            pts = visible_cap_points(center, float(radius_m), intrinsics, visible_fraction=visible_fraction,
+                                     max_incidence_deg=max_incidence_deg)
+            if len(pts) < 4:
+                return math.inf
+            info += fisher_information(pts, center, float(radius_m), noise.sigma_z_m(pts[:, 2]),
+                                       pixels_per_independent_sample=k)
+    info /= per_side * per_side
+    try:
+        var = float(np.linalg.inv(info)[3, 3])
+    except np.linalg.LinAlgError:
         return math.inf
-    return radius_crb_from_points(pts, center, float(radius_m), noise.sigma_z_m(pts[:, 2]),
-                                  pixels_per_independent_sample=correlation_pixels(correlation_length_px))
+    if not math.isfinite(var) or var <= 0 or np.linalg.cond(info) > 1e14:
+        return math.inf
+    return math.sqrt(var)
 
 
 def radius_crb_curve_m(
