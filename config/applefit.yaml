@@ -30,3 +30,13 @@ geometry:
   mask_edge_sigma_px: 0.5      # 1-sigma error of the mask outline, pixels
   circle_edge_px: 0.0          # widen the silhouette cone by this many pixels
   seed: 0
+
+tracker:
+  # applefit.track.TrackerConfig: apple IDs across frames (applefit run, apple_estimator node)
+  gate_m: 0.06                 # predicted 3D center within this distance of a detection may match
+  min_iou: 0.3                 # ...or a mask overlap (IoU) at least this large
+  center_weight: 1.0           # cost = center_weight * distance / gate_m + mask_weight * (1 - IoU)
+  mask_weight: 1.0
+  max_missed: 5                # frames a track survives without a match (short occlusions keep the ID)
+  min_hits: 2                  # frames an apple must be matched in to be counted
+  velocity_alpha: 0.5          # smoothing of the per-track velocity (camera motion)
