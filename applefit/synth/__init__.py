@@ -1,0 +1,58 @@
+"""Synthetic RGB-D apple scenes with exact ground truth (the project's own labelled data).
+
+Scene model
+    Apples are spheres, ellipsoids (semi-axes 0.88-1.0 and 0.78-1.02 of the radius
+    across/along the stem axis) or the YCB 013_apple scan (Calli et al. 2015,
+    CC-BY-4.0, from ``../shared/data/ycb_013_apple``), all scaled to a caliper
+    diameter of 60-95 mm, with random stem axes (mostly near "up", a quarter
+    anywhere) and a stalk. They hang in clusters of 1-5 under a branch (a chain of
+    capsules) at 0.3-2.0 m, sometimes cut by the image border. Leaves are planar
+    ovate outlines (45-100 mm) scattered around each cluster, biased towards the
+    camera so they hide 0-70 % of an apple, plus canopy leaves through the view;
+    behind them a textured foliage wall with relief and gaps, the ground and the sky.
+    Every pixel is one ray cast through its centre (analytic shapes, and
+    open3d's RaycastingScene for the scan), so depth, visible and amodal masks and
+    keypoints are exact. Shading: Lambert sun + sky/ground hemisphere ambient +
+    Blinn specular on the apples, leaf translucency, dappled canopy light, random
+    white balance and exposure, gamma, optical blur and read/shot noise.
+
+Depth noise model (:mod:`applefit.synth.sensor`)
+    Depth is aligned to the colour camera, uint16 millimetres, 0 = invalid.
+    Axial noise sigma_z = z^2 sigma_d / (f B) (D435: sigma_d 0.08 px, B 50 mm,
+    f 424 px: about 0.9 / 3.8 / 15 mm at 0.5 / 1 / 2 m), spatially correlated
+    (Gaussian-filtered white noise rescaled to unit variance, sigma 2 px);
+    flying pixels mixing foreground and background depth at discontinuities;
+    stereo occlusion shadows left of near objects, invalid pixels at depth edges
+    and at grazing surfaces, random holes, and the 0.17-10 m working range.
+
+Ground truth per apple (:class:`AppleTruth`): centre, caliper radius, axis,
+visible and amodal masks, visible fraction, and the keypoints stem = image of
+C + R a and base_left/right = images of C - R cos45 a +/- R sin45 u (u perpendicular
+to the axis and the viewing ray; for non-spheres the surface point along those
+directions), each visible if it faces the camera and nothing is in front of it.
+"""
+
+from applefit.synth.frame import KEYPOINT_NAMES, AppleTruth, Frame, load_frame, save_frame
+from applefit.synth.generate import (
+    DIAMETER_RANGE_M, frame_from_scene, make_scene, random_leaves, random_scene, render_frame, render_scene,
+)
+from applefit.synth.scene import SHAPES, Scene
+from applefit.synth.sensor import DepthSensorModel
+
+__all__ = [
+    "DIAMETER_RANGE_M",
+    "KEYPOINT_NAMES",
+    "SHAPES",
+    "AppleTruth",
+    "DepthSensorModel",
+    "Frame",
+    "Scene",
+    "frame_from_scene",
+    "load_frame",
+    "make_scene",
+    "random_leaves",
+    "random_scene",
+    "render_frame",
+    "render_scene",
+    "save_frame",
+]

@@ -1,0 +1,489 @@
+"""Ray-casting renderer: exact depth, masks and keypoints for a :class:`~applefit.synth.scene.Scene`.
+
+One ray per pixel through the pixel centre, direction (x, y, 1) in the camera
+frame, so every ray parameter t is directly the depth Z. Each object is tested
+only against the pixels of its projected bounding box ("fragments"), all
+fragments of one primitive type at once (vectorised), then a z-buffer picks the
+nearest hit per pixel. Shading is deferred: only winning fragments get colours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from applefit.camera import CameraIntrinsics
+from applefit.synth import textures, ycb
+from applefit.synth.scene import Apples, Capsules, Leaves, Plane, Scene
+
+#: Nearest depth the renderer draws (m); closer geometry is culled.
+NEAR_M = 0.05
+_CAT_NONE, _CAT_PLANE, _CAT_APPLE, _CAT_LEAF, _CAT_CAPSULE = 0, 1, 2, 3, 4
+
+
+@dataclass(slots=True)
+class Render:
+    """Noise-free render of a scene (flat arrays are H*W long)."""
+
+    rgb_linear: np.ndarray  # (H, W, 3) float32, before camera response
+    depth_m: np.ndarray  # (H, W) float64, inf = nothing (sky)
+    normal: np.ndarray  # (H, W, 3) unit, facing the camera
+    category: np.ndarray  # (H, W) int8
+    instance: np.ndarray  # (H, W) int32
+    amodal: np.ndarray  # (N, H, W) bool
+    visible: np.ndarray  # (N, H, W) bool
+    amodal_total: np.ndarray  # (N,) amodal pixels including those outside the image
+
+
+# --------------------------------------------------------------------------- fragments
+
+def _bbox(points: np.ndarray, k: CameraIntrinsics, *, clip: bool = True, pad: int = 1) -> np.ndarray:
+    """Pixel boxes (n, 4) [x0, x1, y0, y1) of the projections of point sets (n, p, 3).
+
+    A set with any point closer than NEAR_M gets an empty box (it is culled).
+    ``clip=False`` keeps boxes beyond the image (limited to one image size around it).
+    """
+    z = points[..., 2]
+    ok = (z > NEAR_M).all(axis=1)
+    zs = np.where(z > NEAR_M, z, 1.0)
+    u = k.fx * points[..., 0] / zs + k.cx
+    v = k.fy * points[..., 1] / zs + k.cy
+    box = np.stack([np.floor(u.min(1)) - pad, np.ceil(u.max(1)) + pad + 1,
+                    np.floor(v.min(1)) - pad, np.ceil(v.max(1)) + pad + 1], axis=1)
+    if clip:
+        lo, hi = np.array([0, 0, 0, 0]), np.array([k.width, k.width, k.height, k.height])
+    else:
+        lo = np.array([-k.width, -k.width, -k.height, -k.height])
+        hi = np.array([2 * k.width, 2 * k.width, 2 * k.height, 2 * k.height])
+    box = np.clip(np.nan_to_num(box, nan=0.0, posinf=hi[0], neginf=lo[0]), lo, hi).astype(np.int64)
+    box[~ok] = 0
+    return box
+
+
+def _box_corners(center: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(n, 8, 3) corners of axis-aligned cubes of half-size r around centres: they contain the spheres."""
+    s = np.array([[i, j, l] for i in (-1, 1) for j in (-1, 1) for l in (-1, 1)], float)
+    return center[:, None, :] + r[:, None, None] * s[None]
+
+
+def _fragments(box: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Expand boxes (n, 4) into (instance, x, y) for every pixel of every box (ragged, vectorised)."""
+    w = np.maximum(box[:, 1] - box[:, 0], 0)
+    h = np.maximum(box[:, 3] - box[:, 2], 0)
+    n = w * h
+    inst = np.repeat(np.arange(len(box)), n)
+    start = np.cumsum(n) - n
+    kk = np.arange(int(n.sum())) - start[inst]
+    wi = w[inst]
+    return inst, box[inst, 0] + kk % wi, box[inst, 2] + kk // wi
+
+
+# --------------------------------------------------------------------------- intersections
+# Rays start at the camera centre with direction d = (dx, dy, 1): t is the depth Z.
+
+def _hit_spheroid(dx: np.ndarray, dy: np.ndarray, center: np.ndarray, rot: np.ndarray, semi: np.ndarray) -> np.ndarray:
+    """Near intersection depth of rays with one ellipsoid (inf = miss)."""
+    a = (rot / semi[None, :]).T  # unit-sphere coordinates q = a @ (p - c)
+    o = -(a @ center)
+    d0 = a[0, 0] * dx + a[0, 1] * dy + a[0, 2]
+    d1 = a[1, 0] * dx + a[1, 1] * dy + a[1, 2]
+    d2 = a[2, 0] * dx + a[2, 1] * dy + a[2, 2]
+    qa = d0 * d0 + d1 * d1 + d2 * d2
+    qb = 2.0 * (o[0] * d0 + o[1] * d1 + o[2] * d2)
+    qc = float(o @ o) - 1.0
+    disc = qb * qb - 4.0 * qa * qc
+    t = (-qb - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * qa)
+    return np.where((disc >= 0.0) & (t > NEAR_M), t, np.inf)
+
+
+def _hit_mesh(dx: np.ndarray, dy: np.ndarray, center: np.ndarray, rot: np.ndarray, scale: float):
+    """Rays against the YCB scan placed at ``center`` with rotation ``rot`` and scale (caliper radius)."""
+    d = np.stack([dx, dy, np.ones_like(dx)], axis=1)
+    o = np.broadcast_to(rot.T @ (-center) / scale, d.shape)
+    t, prim, bary, nrm = ycb.cast(np.ascontiguousarray(o), d @ rot / scale)
+    t = np.where(np.isfinite(t) & (t > NEAR_M), t, np.inf)
+    return t, prim, bary, nrm @ rot.T
+
+
+def _leaf_halfwidth(q: np.ndarray) -> np.ndarray:
+    """Leaf outline: half-width / width along the midrib (q = 0 base, 1 tip); ovate with a pointed tip."""
+    qq = np.clip(q, 0.0, 1.0)
+    return 0.5 * np.sin(np.pi * qq**0.8) ** 0.75
+
+
+def _hit_leaves(dx, dy, inst, lv: Leaves):
+    """Plane-and-outline test of rays against leaves ``inst``: (t, s along midrib from base, w across)."""
+    n, e1 = lv.normal[inst], lv.midrib[inst]
+    c = lv.center[inst]
+    dn = dx * n[:, 0] + dy * n[:, 1] + n[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.einsum("ij,ij->i", c, n) / dn
+    e2 = np.cross(n, e1)
+    px, py, pz = t * dx - c[:, 0], t * dy - c[:, 1], t - c[:, 2]
+    s = px * e1[:, 0] + py * e1[:, 1] + pz * e1[:, 2]
+    w = px * e2[:, 0] + py * e2[:, 1] + pz * e2[:, 2]
+    length, width = lv.length[inst], lv.width[inst]
+    q = s / length + 0.5
+    inside = (q > 0.0) & (q < 1.0) & (np.abs(w) <= width * _leaf_halfwidth(q)) & (t > NEAR_M)
+    return np.where(inside, t, np.inf), q, w / width, dn
+
+
+def _hit_capsules(dx, dy, inst, cp: Capsules):
+    """Rays against capsules ``inst`` (cylinder a-b of radius r with round ends); returns t."""
+    a, b, r = cp.a[inst], cp.b[inst], cp.radius[inst]
+    ab = b - a
+    length = np.linalg.norm(ab, axis=1)
+    w = ab / np.maximum(length, 1e-12)[:, None]
+    dd = dx * dx + dy * dy + 1.0
+    dw = dx * w[:, 0] + dy * w[:, 1] + w[:, 2]
+    aw = np.einsum("ij,ij->i", a, w)
+    o_perp = -a + aw[:, None] * w  # ray origin (0) minus a, without its axial part
+    dop = dx * o_perp[:, 0] + dy * o_perp[:, 1] + o_perp[:, 2]
+    qa = dd - dw * dw
+    qb = 2.0 * dop
+    qc = np.einsum("ij,ij->i", o_perp, o_perp) - r * r
+    disc = qb * qb - 4.0 * qa * qc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_cyl = (-qb - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * qa)
+    h = -aw + t_cyl * dw
+    t = np.where((disc >= 0) & (h >= 0) & (h <= length) & (qa > 1e-12), t_cyl, np.inf)
+    for end in (a, b):
+        de = dx * end[:, 0] + dy * end[:, 1] + end[:, 2]
+        dsc = de * de - dd * (np.einsum("ij,ij->i", end, end) - r * r)
+        ts = (de - np.sqrt(np.maximum(dsc, 0.0))) / dd
+        t = np.minimum(t, np.where(dsc >= 0, ts, np.inf))
+    return np.where(t > NEAR_M, t, np.inf)
+
+
+def _hit_plane(dx, dy, pl: Plane):
+    """Full-frame plane test: (t, s, t2) with s, t2 the in-plane coordinates (m)."""
+    n = np.cross(pl.e1, pl.e2)
+    dn = dx * n[0] + dy * n[1] + n[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = float(pl.origin @ n) / dn
+    t = np.where(np.isfinite(t) & (t > NEAR_M), t, np.inf)
+    tt = np.where(np.isfinite(t), t, 0.0)
+    px, py, pz = tt * dx - pl.origin[0], tt * dy - pl.origin[1], tt - pl.origin[2]
+    s = px * pl.e1[0] + py * pl.e1[1] + pz * pl.e1[2]
+    s2 = px * pl.e2[0] + py * pl.e2[1] + pz * pl.e2[2]
+    s0, s1, t0, t1 = pl.bounds
+    t = np.where((s >= s0) & (s <= s1) & (s2 >= t0) & (s2 <= t1), t, np.inf)
+    return t, s, s2
+
+
+# --------------------------------------------------------------------------- scene queries
+
+def apple_bound_radius(apples: Apples) -> np.ndarray:
+    """Radius of a sphere around each apple's centre containing it (m)."""
+    r = apples.semi.max(axis=1)
+    if (apples.shape == "ycb").any():
+        r = np.where(apples.shape == "ycb", r * ycb.load_canonical().bound_radius, r)
+    return r * 1.01
+
+
+def apple_hit(apples: Apples, i: int, dx: np.ndarray, dy: np.ndarray):
+    """Rays against apple ``i``: (t, extra) where extra is mesh data (prim, bary, normal) or None."""
+    if apples.shape[i] == "ycb":
+        t, prim, bary, nrm = _hit_mesh(dx, dy, apples.center[i], apples.rot[i], float(apples.semi[i, 0]))
+        return t, (prim, bary, nrm)
+    return _hit_spheroid(dx, dy, apples.center[i], apples.rot[i], apples.semi[i]), None
+
+
+def surface_point(apples: Apples, i: int, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The surface point of apple ``i`` along ``direction`` (k, 3) from its centre, and the outward normal there."""
+    c, rot, semi = apples.center[i], apples.rot[i], apples.semi[i]
+    local = direction @ rot  # object frame
+    if apples.shape[i] == "ycb":
+        t, _, _, nrm = ycb.cast(np.zeros_like(local), local)
+        t = np.where(np.isfinite(t), t, 1.0)
+        p = c + (local * t[:, None] * semi[0]) @ rot.T
+        return p, nrm @ rot.T
+    lam = 1.0 / np.linalg.norm(local / semi, axis=1)
+    q = local * lam[:, None]
+    nrm = (q / semi**2) @ rot.T
+    return c + q @ rot.T, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+
+def first_hit_depth(scene: Scene, points: np.ndarray, *, skip_stem_of: np.ndarray | None = None) -> np.ndarray:
+    """Depth of the nearest surface on the ray through each point (k, 3) (camera frame).
+
+    ``skip_stem_of[j]`` = apple index whose own stem capsule is ignored for ray j
+    (a stem keypoint is not hidden by its own stem).
+    """
+    dx, dy = points[:, 0] / points[:, 2], points[:, 1] / points[:, 2]
+    k = len(points)
+    best = np.full(k, np.inf)
+    ap = scene.apples
+    for i in range(len(ap)):
+        best = np.minimum(best, apple_hit(ap, i, dx, dy)[0])
+    lv, cp = scene.leaves, scene.capsules
+    if len(lv):
+        rj, li = np.divmod(np.arange(k * len(lv)), len(lv))
+        t = _hit_leaves(dx[rj], dy[rj], li, lv)[0]
+        np.minimum.at(best, rj, t)
+    if len(cp):
+        rj, ci = np.divmod(np.arange(k * len(cp)), len(cp))
+        t = _hit_capsules(dx[rj], dy[rj], ci, cp)
+        if skip_stem_of is not None:
+            t = np.where(cp.owner[ci] == skip_stem_of[rj], np.inf, t)
+        np.minimum.at(best, rj, t)
+    return best
+
+
+# --------------------------------------------------------------------------- shading
+
+def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: np.ndarray | int) -> np.ndarray:
+    """Deterministic integer hash of lattice cells to [0, 1)."""
+    h = (ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791) ^ (np.asarray(seed, np.int64) * 2654435761)
+    h = (h ^ (h >> 13)) * 1274126177
+    h = h ^ (h >> 16)
+    return (h & 0xFFFFFF).astype(np.float64) / float(0x1000000)
+
+
+def apple_albedo(apples: Apples, i: int, q: np.ndarray) -> np.ndarray:
+    """Procedural apple skin (sRGB 0-1) at unit object-frame directions q (k, 3), z = stem axis.
+
+    Ground colour with a blush on one side, streaks along the meridians, lenticel
+    speckle, and darker stem cavity / calyx.
+    """
+    qn = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
+    seed = int(apples.tex_seed[i])
+    rng = np.random.default_rng(seed)
+    lon = np.arctan2(qn[:, 1], qn[:, 0])
+    lat = qn[:, 2]
+    wobble = 0.25 * np.sin(3.0 * lon + rng.uniform(0, 6.3)) * np.sqrt(1 - lat**2) + 0.15 * np.sin(5.0 * lat + rng.uniform(0, 6.3))
+    cover = apples.blush_cover[i]
+    blush = np.clip((qn @ apples.blush_dir[i] + wobble - (1.0 - 2.0 * cover)) / 0.5 + 0.5, 0.0, 1.0)
+    m = int(apples.streaks[i])
+    streak = 0.5 + 0.5 * np.sin(m * lon + 2.5 * np.sin(2 * lon + rng.uniform(0, 6.3)) + 3.0 * lat)
+    streak = streak**3 * apples.streak_strength[i]
+    blush = blush * (1.0 - streak * (1.0 - blush * 0.5))
+    col = apples.ground_rgb[i] + blush[:, None] * (apples.blush_rgb[i] - apples.ground_rgb[i])
+    # Lenticels: small pale dots, a hash of a fine lattice on the unit sphere.
+    cells = np.floor(qn * 70.0).astype(np.int64)
+    dots = _hash01(cells[:, 0], cells[:, 1], cells[:, 2], seed) < apples.speckle[i]
+    col = np.where(dots[:, None], col * 0.6 + np.array([0.85, 0.8, 0.55]) * 0.4, col)
+    # Stem cavity (russet, yellow-green) and calyx (dark).
+    cav = np.clip((lat - 0.82) / 0.12, 0, 1)[:, None]
+    col = col * (1 - cav) + cav * np.array([0.55, 0.5, 0.22])
+    cal = np.clip((-lat - 0.9) / 0.07, 0, 1)[:, None]
+    col = col * (1 - cal) + cal * np.array([0.25, 0.2, 0.1])
+    return np.clip(col, 0.0, 1.0)
+
+
+def _shade(scene: Scene, k: CameraIntrinsics, albedo: np.ndarray, normal: np.ndarray, spec: np.ndarray,
+           transl: np.ndarray, sky: np.ndarray, dapple: np.ndarray) -> np.ndarray:
+    """Lambert + ambient (sky/ground hemisphere) + Blinn specular, linear RGB (HW, 3) float32."""
+    li = scene.lighting
+    lin_albedo = albedo * albedo  # sRGB ~ gamma 2
+    ndl = normal @ li.sun_dir
+    diffuse = np.maximum(ndl, 0.0) + transl * np.maximum(-ndl, 0.0)
+    hemi = 0.5 + 0.5 * (normal @ li.up)
+    ambient = li.sky * hemi + li.ground_bounce * (1.0 - hemi)
+    view = -_pixel_dirs(k)
+    half = li.sun_dir[None, :] + view
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    nh = np.maximum(np.einsum("ij,ij->i", normal, half), 0.0)
+    specular = spec * nh**40 * (ndl > 0)
+    sun = li.sun * dapple
+    out = lin_albedo * (ambient + sun * diffuse)[:, None] + (sun * specular)[:, None]
+    sky_lin = (li.sky_rgb * li.sky_rgb) * 0.75
+    out[sky] = sky_lin
+    return out.astype(np.float32)
+
+
+_DIRS_CACHE: dict[CameraIntrinsics, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _pixel_grid(k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-pixel (dx, dy) of the ray (x, y, 1) through each pixel centre, flat, and unit directions (HW, 3)."""
+    if k not in _DIRS_CACHE:
+        u = (np.arange(k.width) - k.cx) / k.fx
+        v = (np.arange(k.height) - k.cy) / k.fy
+        dx = np.broadcast_to(u[None, :], k.shape).ravel().copy()
+        dy = np.broadcast_to(v[:, None], k.shape).ravel().copy()
+        d = np.stack([dx, dy, np.ones_like(dx)], axis=1)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        if len(_DIRS_CACHE) > 8:
+            _DIRS_CACHE.clear()
+        _DIRS_CACHE[k] = (dx, dy, d)
+    return _DIRS_CACHE[k]
+
+
+def _pixel_dirs(k: CameraIntrinsics) -> np.ndarray:
+    return _pixel_grid(k)[2]
+
+
+# --------------------------------------------------------------------------- main
+
+def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Render:
+    """Ray-cast ``scene`` (camera frame) with intrinsics ``k``."""
+    h, w = k.shape
+    npx = h * w
+    dxf, dyf, dirs = _pixel_grid(k)
+    zbuf = np.full(npx, np.inf)
+    ap, lv, cp = scene.apples, scene.leaves, scene.capsules
+    n_ap = len(ap)
+
+    # Background planes: full frame.
+    plane_hits = []
+    for pl in scene.planes:
+        t, s, s2 = _hit_plane(dxf, dyf, pl)
+        if pl.kind == "foliage":
+            _, height, gap = textures.foliage_texture(pl.variant)
+            ts, tt = s / pl.texel_m, s2 / pl.texel_m
+            hit = np.isfinite(t)
+            hs = textures.sample_tile(height, ts[hit], tt[hit])
+            gs = textures.sample_tile(gap, ts[hit], tt[hit])
+            th = t[hit] - pl.depth_amp_m * hs
+            if pl.gaps:
+                th[gs] = np.inf
+            t[hit] = th
+        plane_hits.append((t, s, s2))
+        zbuf = np.minimum(zbuf, t)
+
+    # Apples: one at a time (few), over their unclipped boxes for the in-image fraction.
+    bound = apple_bound_radius(ap) if n_ap else np.zeros(0)
+    boxes = _bbox(_box_corners(ap.center, bound), k, clip=False) if n_ap else np.zeros((0, 4), int)
+    apple_frags = []
+    amodal_total = np.zeros(n_ap, dtype=np.int64)
+    for i in range(n_ap):
+        _, x, y = _fragments(boxes[i:i + 1])
+        inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        dx = (x - k.cx) / k.fx
+        dy = (y - k.cy) / k.fy
+        t, extra = apple_hit(ap, i, dx, dy)
+        hit = np.isfinite(t)
+        amodal_total[i] = int(hit.sum())
+        keep = hit & inside
+        pix = y[keep] * w + x[keep]
+        extra = None if extra is None else tuple(e[keep] for e in extra)
+        apple_frags.append((pix, t[keep], extra))
+        zbuf[pix] = np.minimum(zbuf[pix], t[keep])  # pixels are unique within one apple
+
+    # Leaves and capsules: all fragments of a type at once.
+    if len(lv):
+        e2 = np.cross(lv.normal, lv.midrib)
+        half = np.stack([lv.midrib * lv.length[:, None] / 2, e2 * lv.width[:, None] / 2], axis=1)
+        corners = lv.center[:, None, :] + np.einsum("cj,ljk->lck", np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float), half)
+        li, x, y = _fragments(_bbox(corners, k))
+        t, q, wr, dn = _hit_leaves(dxf[y * w + x], dyf[y * w + x], li, lv)
+        hit = np.isfinite(t)
+        leaf = (y[hit] * w + x[hit], t[hit], li[hit], q[hit], wr[hit], dn[hit])
+        np.minimum.at(zbuf, leaf[0], leaf[1])
+    if len(cp):
+        ends = np.concatenate([_box_corners(cp.a, cp.radius), _box_corners(cp.b, cp.radius)], axis=1)
+        ci, x, y = _fragments(_bbox(ends, k))
+        t = _hit_capsules(dxf[y * w + x], dyf[y * w + x], ci, cp)
+        hit = np.isfinite(t)
+        caps = (y[hit] * w + x[hit], t[hit], ci[hit])
+        np.minimum.at(zbuf, caps[0], caps[1])
+
+    # Resolve and shade the winners.
+    cat = np.zeros(npx, np.int8)
+    inst = np.full(npx, -1, np.int32)
+    albedo = np.zeros((npx, 3))
+    normal = np.zeros((npx, 3))
+    normal[:, 2] = -1.0
+    spec = np.zeros(npx)
+    transl = np.zeros(npx)
+    for j, (pl, (t, s, s2)) in enumerate(zip(scene.planes, plane_hits)):
+        win = np.isfinite(t) & (t == zbuf)
+        cat[win], inst[win] = _CAT_PLANE, j
+        ts, tt = s[win] / pl.texel_m, s2[win] / pl.texel_m
+        if pl.kind == "foliage":
+            alb = textures.sample_tile(textures.foliage_texture(pl.variant)[0], ts, tt)
+            transl[win] = 0.3
+        else:
+            alb = textures.sample_tile(textures.ground_texture(pl.variant), ts, tt)
+        albedo[win] = alb * pl.tint
+        nrm = np.cross(pl.e1, pl.e2)
+        normal[win] = nrm if nrm[2] < 0 else -nrm
+
+    amodal = np.zeros((n_ap, npx), bool)
+    visible = np.zeros((n_ap, npx), bool)
+    for i, (pix, t, extra) in enumerate(apple_frags):
+        amodal[i, pix] = True
+        win = t == zbuf[pix]
+        wp = pix[win]
+        visible[i, wp] = True
+        cat[wp], inst[wp] = _CAT_APPLE, i
+        p = t[win, None] * np.stack([dxf[wp], dyf[wp], np.ones(len(wp))], axis=1)
+        q = ((p - ap.center[i]) @ ap.rot[i]) / ap.semi[i]
+        if extra is None:
+            nrm = (q / ap.semi[i]) @ ap.rot[i].T
+            albedo[wp] = apple_albedo(ap, i, q)
+        else:
+            prim, bary, nrm = (e[win] for e in extra)
+            albedo[wp] = np.clip(ycb.texture_at(prim, bary) * ap.tint[i], 0, 1)
+        normal[wp] = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        spec[wp] = ap.specular[i]
+
+    if len(lv):
+        pix, t, li, q, wr, dn = leaf
+        win = t == zbuf[pix]
+        pix, li, q, wr, dn = pix[win], li[win], q[win], wr[win], dn[win]
+        cat[pix], inst[pix] = _CAT_LEAF, li
+        back = dn > 0  # the camera sees the underside
+        col = np.where(back[:, None], lv.color_back[li], lv.color[li])
+        vein = np.abs(wr) < 0.03
+        lateral = ((q - 1.5 * np.abs(wr)) * 9.0) % 1.0 < 0.1
+        col = np.where((vein | lateral)[:, None], col * 0.7 + np.array([0.55, 0.6, 0.3]) * 0.3, col)
+        albedo[pix] = col
+        nrm = lv.normal[li]
+        normal[pix] = np.where(back[:, None], -nrm, nrm)
+        transl[pix] = 0.45
+        spec[pix] = 0.08
+
+    if len(cp):
+        pix, t, ci = caps
+        win = t == zbuf[pix]
+        pix, t, ci = pix[win], t[win], ci[win]
+        cat[pix], inst[pix] = _CAT_CAPSULE, ci
+        p = t[:, None] * np.stack([dxf[pix], dyf[pix], np.ones(len(pix))], axis=1)
+        a, b = cp.a[ci], cp.b[ci]
+        ab = b - a
+        ll = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+        hh = np.clip(np.einsum("ij,ij->i", p - a, ab) / ll, 0, 1)
+        nrm = p - (a + hh[:, None] * ab)
+        normal[pix] = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        bark = textures.bark_noise()
+        ang = np.arctan2(nrm[:, 1], nrm[:, 0])
+        along = hh * np.sqrt(ll) / 0.002
+        around = ang / (2 * np.pi) * textures.TILE
+        albedo[pix] = np.clip(cp.color[ci] * (1.0 + 0.35 * textures.sample_tile(bark, around, along))[:, None], 0, 1)
+        spec[pix] = 0.03
+
+    sky = ~np.isfinite(zbuf)
+    dapple = np.ones(npx)
+    if scene.lighting.dapple > 0:
+        g = rng.standard_normal((max(h // 16, 2), max(w // 16, 2))).astype(np.float32)
+        g = cv2.resize(cv2.GaussianBlur(g, (0, 0), 1.2), (w, h), interpolation=cv2.INTER_CUBIC)
+        g = 1.0 / (1.0 + np.exp(-4.0 * g / (g.std() + 1e-6)))
+        dapple = 1.0 - scene.lighting.dapple * g.ravel()
+    rgb_lin = _shade(scene, k, albedo, normal, spec, transl, sky, dapple)
+    return Render(
+        rgb_linear=rgb_lin.reshape(h, w, 3),
+        depth_m=zbuf.reshape(h, w),
+        normal=normal.reshape(h, w, 3),
+        category=cat.reshape(h, w),
+        instance=inst.reshape(h, w),
+        amodal=amodal.reshape(n_ap, h, w),
+        visible=visible.reshape(n_ap, h, w),
+        amodal_total=amodal_total,
+    )
+
+
+def camera_response(rgb_linear: np.ndarray, scene: Scene, rng: np.random.Generator) -> np.ndarray:
+    """Exposure, white balance, gamma, optical blur and read/shot noise -> uint8 RGB."""
+    li = scene.lighting
+    x = rgb_linear * (li.exposure * li.white_balance).astype(np.float32)
+    x = np.sqrt(np.clip(x, 0.0, 1.0)) * 255.0
+    if li.blur_px > 0:
+        x = cv2.GaussianBlur(x, (0, 0), li.blur_px)
+    if li.noise_dn > 0:
+        noise = rng.standard_normal(x.shape, dtype=np.float32)
+        x = x + noise * (li.noise_dn * (0.5 + np.sqrt(x / 255.0)))
+    return np.clip(x + 0.5, 0, 255).astype(np.uint8)

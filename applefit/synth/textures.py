@@ -1,0 +1,114 @@
+"""Procedural textures: foliage walls, ground, and the YCB apple texture (cached, deterministic)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+#: Texture tile size in texels (square, tiles by wrapping).
+TILE = 512
+#: Number of distinct pre-generated variants per texture kind.
+N_VARIANTS = 6
+
+
+def _wrap_blur(x: np.ndarray, sigma_x: float, sigma_y: float | None = None) -> np.ndarray:
+    """Gaussian blur of a tile that wraps around (so the tile repeats seamlessly)."""
+    sy = sigma_x if sigma_y is None else sigma_y
+    py, px = int(np.ceil(3 * sy)) + 1, int(np.ceil(3 * sigma_x)) + 1
+    pad = [(py, py), (px, px)] + [(0, 0)] * (x.ndim - 2)
+    big = np.pad(x, pad, mode="wrap")
+    big = cv2.GaussianBlur(big, (0, 0), sigmaX=sigma_x, sigmaY=sy)
+    return big[py:py + x.shape[0], px:px + x.shape[1]]
+
+
+def _blurred_noise(rng: np.random.Generator, size: int, sigma: float) -> np.ndarray:
+    """Wrapping Gaussian-filtered white noise, rescaled to zero mean and unit std."""
+    n = rng.standard_normal((size, size)).astype(np.float32)
+    n = _wrap_blur(n, sigma) if sigma > 0 else n
+    return (n - n.mean()) / (n.std() + 1e-9)
+
+
+@lru_cache(maxsize=N_VARIANTS)
+def foliage_texture(variant: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A tile of dense foliage seen from afar.
+
+    Returns (albedo (T,T,3) float32 sRGB 0-1, height (T,T) float32 0-1, gap (T,T) bool):
+    height is how far in front of the wall plane a texel is (leaves on top are higher),
+    gap marks holes through the canopy (sky or far background shows through).
+    """
+    rng = np.random.default_rng(1000 + variant)
+    t = TILE
+    albedo = np.empty((t, t, 3), np.float32)
+    albedo[:] = (0.06, 0.09, 0.04)  # deep shadow between leaves
+    height = np.zeros((t, t), np.float32)
+    density = _blurred_noise(rng, t, 40.0)
+    gap = density < -1.2 + 0.3 * rng.random()
+    n_leaves = 5000
+    cxy = rng.integers(0, t, (n_leaves, 2))
+    # Sparse canopy where density is low: drop leaves there.
+    keep = rng.random(n_leaves) < 0.35 + 0.65 * (density[cxy[:, 1], cxy[:, 0]] > -0.8)
+    cxy = cxy[keep]
+    n = len(cxy)
+    axes_len = rng.uniform(5, 12, n)
+    axes_w = axes_len * rng.uniform(0.35, 0.55, n)
+    angle = rng.uniform(0, 180, n)
+    hue = rng.uniform(0, 1, n)
+    shade = rng.uniform(0.35, 1.0, n)
+    base_a = np.array([0.16, 0.32, 0.08])  # dark green
+    base_b = np.array([0.38, 0.52, 0.16])  # light yellow-green
+    cols = (base_a + hue[:, None] * (base_b - base_a)) * shade[:, None]
+    leaf_mask = np.zeros((t, t), np.uint8)
+    for i in range(n):
+        h = (i + 1) / n
+        c = (float(cols[i, 0]), float(cols[i, 1]), float(cols[i, 2]))
+        center = (int(cxy[i, 0]), int(cxy[i, 1]))
+        ax = (int(axes_len[i]), max(2, int(axes_w[i])))
+        cv2.ellipse(albedo, center, ax, float(angle[i]), 0, 360, c, -1)
+        cv2.ellipse(height, center, ax, float(angle[i]), 0, 360, h, -1)
+        cv2.ellipse(leaf_mask, center, ax, float(angle[i]), 0, 360, 1, -1)
+    albedo = _wrap_blur(albedo, 0.7)
+    # Small branches: dark brown strokes.
+    for _ in range(25):
+        p0 = rng.integers(0, t, 2)
+        p1 = p0 + rng.integers(-120, 120, 2)
+        cv2.line(albedo, (int(p0[0]), int(p0[1])), (int(p1[0]), int(p1[1])), (0.18, 0.13, 0.08), int(rng.integers(2, 5)))
+    gap &= leaf_mask == 0
+    return np.clip(albedo, 0, 1), height, gap
+
+
+@lru_cache(maxsize=N_VARIANTS)
+def ground_texture(variant: int) -> np.ndarray:
+    """A tile of orchard floor (grass and soil), albedo (T,T,3) float32 sRGB 0-1."""
+    rng = np.random.default_rng(2000 + variant)
+    t = TILE
+    soil = np.array([0.32, 0.25, 0.17], np.float32)
+    grass = np.array([0.30, 0.45, 0.14], np.float32)
+    mix = 1.0 / (1.0 + np.exp(-2.5 * _blurred_noise(rng, t, 25.0) - rng.uniform(-1, 2)))
+    albedo = soil + mix[..., None] * (grass - soil)
+    albedo *= (0.85 + 0.15 * _blurred_noise(rng, t, 2.0))[..., None]
+    for _ in range(2500):
+        p0 = rng.integers(0, t, 2)
+        d = rng.normal(0, 1, 2) * 6
+        c = grass * rng.uniform(0.6, 1.4)
+        cv2.line(albedo, (int(p0[0]), int(p0[1])), (int(p0[0] + d[0]), int(p0[1] + d[1])),
+                 (float(c[0]), float(c[1]), float(c[2])), 1)
+    return np.clip(albedo, 0, 1).astype(np.float32)
+
+
+@lru_cache(maxsize=2)
+def bark_noise(variant: int = 0) -> np.ndarray:
+    """Anisotropic noise (T, T) float32 in [-1, 1] for bark: streaks along the branch (axis 0)."""
+    rng = np.random.default_rng(3000 + variant)
+    n = rng.standard_normal((TILE, TILE)).astype(np.float32)
+    n = _wrap_blur(n, 0.8, 12.0)
+    return np.clip(n / (3 * n.std() + 1e-9), -1, 1)
+
+
+def sample_tile(tile: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Nearest-texel lookup of a wrapping tile at texel coordinates (s, t) (any shape)."""
+    n = tile.shape[0]
+    i = np.floor(t).astype(np.int64) % n
+    j = np.floor(s).astype(np.int64) % tile.shape[1]
+    return tile[i, j]

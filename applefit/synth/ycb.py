@@ -1,0 +1,121 @@
+"""The YCB apple scan (object 013_apple), as a canonical ray-casting target.
+
+Source: B. Calli et al., "The YCB object and model set", 2015 (CC-BY-4.0); the
+files live in ``../shared/data/ycb_013_apple`` (``textured.obj`` + ``texture_map.png``).
+The scan was taken upright, so its +z is the stem axis. The canonical mesh is
+centred on the centre of its bounding box in that frame and scaled so that its
+caliper radius (half the largest width perpendicular to the axis) is 1.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from applefit.errors import InputError
+
+#: Where the scan is looked for: $APPLEFIT_YCB_APPLE, else ../shared/data/ycb_013_apple beside the repository.
+DEFAULT_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "ycb_013_apple"
+
+CREDIT = "YCB 013_apple scan, B. Calli et al., The YCB object and model set (2015), CC-BY-4.0"
+
+
+def ycb_dir() -> Path:
+    return Path(os.environ.get("APPLEFIT_YCB_APPLE", DEFAULT_DIR))
+
+
+def available() -> bool:
+    d = ycb_dir()
+    return (d / "textured.obj").is_file() and (d / "texture_map.png").is_file()
+
+
+@dataclass(frozen=True)
+class CanonicalApple:
+    vertices: np.ndarray  # (V, 3) canonical units (caliper radius 1)
+    triangles: np.ndarray  # (F, 3)
+    triangle_uvs: np.ndarray  # (F, 3, 2)
+    texture: np.ndarray  # (T, T, 3) float32 sRGB 0-1
+    bound_radius: float  # max vertex distance from the canonical centre
+    scale_m: float  # metres per canonical unit in the original scan (its caliper radius)
+    scene: object  # open3d.t.geometry.RaycastingScene
+
+    def extent_m(self, radius_m: float) -> np.ndarray:
+        """Axis-aligned extents (x, y, z) in metres when scaled to caliper radius ``radius_m``."""
+        return (self.vertices.max(0) - self.vertices.min(0)) * radius_m
+
+
+def caliper_radius(vertices: np.ndarray, axis: np.ndarray, n_dirs: int = 360) -> float:
+    """Half the largest width of ``vertices`` perpendicular to ``axis`` (what a caliper reads)."""
+    a = axis / np.linalg.norm(axis)
+    e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    ang = np.linspace(0.0, np.pi, n_dirs, endpoint=False)
+    dirs = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
+    proj = vertices @ dirs.T
+    return float((proj.max(0) - proj.min(0)).max() / 2.0)
+
+
+@lru_cache(maxsize=1)
+def load_canonical(texture_size: int = 1024) -> CanonicalApple:
+    """Load and normalise the scan (cached per process). Raises InputError if the files are missing."""
+    import cv2
+    import open3d as o3d
+
+    d = ycb_dir()
+    if not available():
+        raise InputError(f"YCB apple scan not found in {d} (set APPLEFIT_YCB_APPLE or use shapes without 'ycb')")
+    # open3d cannot read this PNG (it warns); the texture is read with OpenCV below, so silence it.
+    level = o3d.utility.get_verbosity_level()
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    try:
+        mesh = o3d.io.read_triangle_mesh(str(d / "textured.obj"), False)
+    finally:
+        o3d.utility.set_verbosity_level(level)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.triangles, dtype=np.int64)
+    uvs = np.asarray(mesh.triangle_uvs, dtype=np.float64)
+    if len(f) == 0 or len(uvs) != 3 * len(f):
+        raise InputError(f"{d / 'textured.obj'} has no triangles with texture coordinates")
+    v = v - (v.min(0) + v.max(0)) / 2.0
+    r = caliper_radius(v, np.array([0.0, 0.0, 1.0]))
+    v = v / r
+    tex = cv2.imread(str(d / "texture_map.png"), cv2.IMREAD_COLOR)
+    if tex is None:
+        raise InputError(f"cannot read {d / 'texture_map.png'}")
+    tex = cv2.resize(tex, (texture_size, texture_size), interpolation=cv2.INTER_AREA)
+    tex = tex[..., ::-1].astype(np.float32) / 255.0
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(v.astype(np.float32), f.astype(np.uint32))
+    return CanonicalApple(
+        vertices=v, triangles=f, triangle_uvs=uvs.reshape(-1, 3, 2), texture=np.ascontiguousarray(tex),
+        bound_radius=float(np.linalg.norm(v, axis=1).max()), scale_m=r, scene=scene,
+    )
+
+
+def cast(origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cast rays at the canonical apple: (t_hit (inf = miss), triangle id, barycentric uv (K, 2), normal (K, 3))."""
+    import open3d as o3d
+
+    apple = load_canonical()
+    rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
+    out = apple.scene.cast_rays(o3d.core.Tensor(rays))  # type: ignore[attr-defined]
+    t = out["t_hit"].numpy().astype(np.float64)
+    return t, out["primitive_ids"].numpy().astype(np.int64), out["primitive_uvs"].numpy(), out["primitive_normals"].numpy()
+
+
+def texture_at(prim: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """sRGB albedo (K, 3) at hit triangles ``prim`` with barycentric coordinates ``bary``."""
+    apple = load_canonical()
+    tri = apple.triangle_uvs[prim]  # (K, 3, 2)
+    u, v = bary[:, 0:1], bary[:, 1:2]
+    uv = (1.0 - u - v) * tri[:, 0] + u * tri[:, 1] + v * tri[:, 2]
+    n = apple.texture.shape[0]
+    # OBJ texture v runs upwards; image rows run downwards.
+    col = np.clip((uv[:, 0] * n).astype(np.int64), 0, n - 1)
+    row = np.clip(((1.0 - uv[:, 1]) * n).astype(np.int64), 0, n - 1)
+    return apple.texture[row, col]
