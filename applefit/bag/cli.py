@@ -150,7 +150,7 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: Ba
     measure = make_measure(mode, config_path=config_path)
     processor = FrameProcessor(measure, AppleTracker(tracker or TrackerConfig.load(config_path)))
     summary = RunSummary(bag=str(bag), out=str(out), mode="ground-truth masks" if mode == "gt" else "detection models")
-    truth_ids: set[int] = set()
+    truth_ids: Counter = Counter()  # ground-truth apple -> frames it was measured in
     t0 = time.monotonic()
     frames = reader.frames()
     first = next(frames, None)  # opens the bag: a bag without camera topics fails before any output
@@ -161,7 +161,7 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: Ba
         while frame is not None:
             result = processor(frame)
             outputs.write(frame, result)
-            truth_ids.update(int(g.apple_id) for g in result.measurement.truth if g is not None)
+            truth_ids.update({int(g.apple_id) for g in result.measurement.truth if g is not None})
             bar.update(sum(reader.stats.messages.values()) - reader.stats.messages[topics.ground_truth],
                        processor.count, processor.apples)
             if max_frames is not None and processor.count >= max_frames:
@@ -178,7 +178,7 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: Ba
     return summary
 
 
-def _fill(summary: RunSummary, stats: ReadStats, processor: FrameProcessor, truth_ids: set[int],
+def _fill(summary: RunSummary, stats: ReadStats, processor: FrameProcessor, truth_ids: Counter,
           seconds: float, mode: str) -> None:
     summary.frames = processor.count
     summary.paired = stats.paired
@@ -186,7 +186,9 @@ def _fill(summary: RunSummary, stats: ReadStats, processor: FrameProcessor, trut
     summary.skipped = dict(Counter(stats.skipped).most_common())
     summary.apples = processor.apples
     summary.unique_apples = processor.tracker.unique_count
-    summary.truth_unique_apples = len(truth_ids) if truth_ids else None
+    # Counted as the tracker counts: apples measured in at least min_hits frames.
+    min_hits = processor.tracker.config.min_hits
+    summary.truth_unique_apples = sum(1 for n in truth_ids.values() if n >= min_hits) if truth_ids else None
     summary.seconds = seconds
     summary.frames_per_s = processor.count / seconds if seconds > 0 else 0.0
     summary.error = stats.error

@@ -1,0 +1,8 @@
+"""ROS 2 nodes of applefit (rclpy). The library (`applefit`) never imports ROS; only this package does.
+
+- ``python -m nodes.bag_player``: publish a bag's camera topics (the thesis mcap_publisher_node).
+- ``python -m nodes.apple_estimator``: measure apples live (the thesis yolo_gc_node).
+- ``python -m nodes.apple_receiver``: write the received apples to a CSV (the thesis apple_data_receiver).
+
+Each takes ``--ros-args`` (``-p name:=value``, ``--params-file config/ros.yaml``).
+"""

@@ -1,0 +1,371 @@
+"""apple_estimator: measure apples live from RealSense topics (the thesis yolo_gc_node).
+
+    python -m nodes.apple_estimator --ros-args --params-file config/ros.yaml
+
+Subscribes to color, aligned depth and camera_info; pairs color and depth with the
+approximate-time synchroniser shared with the bag reader; measures each pair
+(detection pipeline, or ``masks:=gt`` for a synthetic bag's ground truth) in a
+worker thread; tracks apple IDs; publishes
+
+- ``~/markers`` visualization_msgs/MarkerArray: sphere of the estimated diameter, arrow
+  along the 3D axis (thesis colours), text ID; DELETEALL first and a lifetime;
+- ``~/poses`` geometry_msgs/PoseArray: each pose's z axis is the apple axis;
+- ``~/debug_image`` sensor_msgs/Image: the annotated image;
+- ``~/apples_json`` std_msgs/String: one JSON document per frame with the CSV fields;
+- ``~/apples`` applefit_msgs/AppleArray, when applefit_msgs is built and importable.
+
+The worker queue is bounded: when processing falls behind, the oldest waiting
+frame is dropped (counted and logged) rather than letting latency grow.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sys
+import threading
+import time
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+
+from applefit.bag.groundtruth import decode_ground_truth
+from applefit.bag.measure import MODES, make_measure
+from applefit.bag.reader import BagTopics, FrameBuilder, intrinsics_from_info
+from applefit.bag.results import FrameProcessor, FrameResult
+from applefit.bag.sync import ApproximateTimeSync
+from applefit.track import AppleTracker, TrackerConfig
+from applefit.viz import ARROW_RGB, annotate
+from nodes.common import declare, image_from_rgb, incompatible_qos_logger, log_info as _log, qos, stamp_to_ns
+
+_T = BagTopics()
+DEFAULTS: dict[str, Any] = {
+    "color_topic": _T.color,
+    "depth_topic": _T.depth,
+    "camera_info_topic": _T.camera_info,
+    "ground_truth_topic": _T.ground_truth,
+    "masks": "model",                  # model | gt (ground-truth masks of a synthetic bag: testing/evaluation)
+    "config": "",                      # applefit parameter YAML (detect:, geometry:, tracker:); "" = defaults
+    "qos_reliability": "best_effort",  # best_effort receives from reliable and best-effort publishers
+    "qos_depth": 5,
+    "sync_slop_s": 0.015,
+    "sync_queue_size": 10,
+    "queue_size": 2,                   # frames waiting for the worker; beyond that the oldest is dropped
+    "marker_lifetime_s": 0.5,
+    "publish_debug_image": True,
+    "gt_wait_s": 0.2,                  # in masks:=gt, how long to wait for a frame's ground truth
+    "stats_period_s": 5.0,
+}
+
+
+def _quaternion_z_to(axis: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) rotating +z onto ``axis`` (identity when the axis is unknown)."""
+    a = np.asarray(axis, dtype=float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-9:
+        return 0.0, 0.0, 0.0, 1.0
+    a = a / np.linalg.norm(a)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ a)
+    if c < -0.999999:
+        return 1.0, 0.0, 0.0, 0.0  # 180 degrees about x
+    v = np.cross(z, a)
+    w = 1.0 + c
+    q = np.array([v[0], v[1], v[2], w])
+    q /= np.linalg.norm(q)
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+
+
+class AppleEstimator(Node):
+    def __init__(self) -> None:
+        super().__init__("apple_estimator")
+        self.p = declare(self, DEFAULTS)
+        self.done = False
+        self.exit_code = 0
+        log = self.get_logger()
+        if self.p["masks"] not in MODES:
+            log.error(f"masks:={self.p['masks']!r} unknown; choose one of {MODES}")
+            self.done, self.exit_code = True, 2
+            return
+        config = self.p["config"] or None
+        try:
+            measure = make_measure(self.p["masks"], config_path=config)
+            tracker = AppleTracker(TrackerConfig.load(config))
+        except Exception as exc:  # noqa: BLE001 - models missing, bad config: say so and stop
+            log.error(f"cannot start: {type(exc).__name__}: {exc}")
+            self.done, self.exit_code = True, 1
+            return
+        self.processor = FrameProcessor(measure, tracker)
+        self.builder = FrameBuilder(warn=lambda text: log.warning(text))
+        self.sync = ApproximateTimeSync(2, queue_size=int(self.p["sync_queue_size"]),
+                                        slop_s=float(self.p["sync_slop_s"]), names=("color", "depth"))
+        self._lock = threading.Lock()
+        self.intrinsics = None
+        self.truth: OrderedDict[int, Any] = OrderedDict()
+        self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(self.p["queue_size"])))
+        self.counts = {"color": 0, "depth": 0, "info": 0, "pairs": 0, "dropped": 0, "processed": 0,
+                       "errors": 0, "no_camera_info": 0, "qos_incompatible": 0}
+        self.latencies_ms: list[float] = []
+        self._warned_info = 0.0
+        from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+        from geometry_msgs.msg import PoseArray
+        from sensor_msgs.msg import CameraInfo, Image
+        from std_msgs.msg import String
+        from visualization_msgs.msg import MarkerArray
+
+        def bump() -> None:
+            self.counts["qos_incompatible"] += 1
+
+        q = qos(self.p["qos_reliability"], self.p["qos_depth"], node=self)
+
+        def sub(msgtype: type, topic: str, cb: Any) -> Any:
+            ev = SubscriptionEventCallbacks(incompatible_qos=incompatible_qos_logger(self, f"subscription {topic}", bump))
+            return self.create_subscription(msgtype, topic, cb, q, event_callbacks=ev)
+
+        self.subs = [
+            sub(Image, self.p["color_topic"], self._on_color),
+            sub(Image, self.p["depth_topic"], self._on_depth),
+            sub(CameraInfo, self.p["camera_info_topic"], self._on_info),
+        ]
+        if self.p["masks"] == "gt":
+            self.subs.append(sub(String, self.p["ground_truth_topic"], self._on_truth))
+        out_q = qos("reliable", 10)
+
+        def pub(msgtype: type, topic: str) -> Any:
+            ev = PublisherEventCallbacks(incompatible_qos=incompatible_qos_logger(self, f"publisher {topic}", bump))
+            return self.create_publisher(msgtype, topic, out_q, event_callbacks=ev)
+
+        self.pub_markers = pub(MarkerArray, "~/markers")
+        self.pub_poses = pub(PoseArray, "~/poses")
+        self.pub_debug = pub(Image, "~/debug_image")
+        self.pub_json = pub(String, "~/apples_json")
+        self.pub_apples = None
+        try:
+            from applefit_msgs.msg import AppleArray  # only in a full ROS install with the package built
+
+            self.pub_apples = pub(AppleArray, "~/apples")
+        except ImportError:
+            log.info("applefit_msgs not importable: ~/apples (AppleArray) not published; ~/apples_json carries the same data")
+        self._stop = threading.Event()
+        self.worker = threading.Thread(target=self._work, name="apple_estimator_worker", daemon=True)
+        self.worker.start()
+        self.stats_timer = self.create_timer(float(self.p["stats_period_s"]), self._log_stats)
+        log.info(f"measuring with {'ground-truth masks' if self.p['masks'] == 'gt' else 'the detection models'}; "
+                 f"color {self.p['color_topic']}, depth {self.p['depth_topic']}, info {self.p['camera_info_topic']}, "
+                 f"QoS {self.p['qos_reliability']}")
+
+    # -- input callbacks (executor thread) ----------------------------------------------------------
+
+    def _guard(self, what: str, fn: Any, *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001 - a malformed message never kills the node
+            self.counts["errors"] += 1
+            self.get_logger().warning(f"{what}: message ignored ({type(exc).__name__}: {exc})",
+                                      throttle_duration_sec=2.0)
+
+    def _on_color(self, msg: Any) -> None:
+        self.counts["color"] += 1
+        self._guard("color", self._push, 0, msg)
+
+    def _on_depth(self, msg: Any) -> None:
+        self.counts["depth"] += 1
+        self._guard("depth", self._push, 1, msg)
+
+    def _on_info(self, msg: Any) -> None:
+        self.counts["info"] += 1
+
+        def set_info(m: Any) -> None:
+            self.intrinsics = intrinsics_from_info(m)
+        self._guard("camera_info", set_info, msg)
+
+    def _on_truth(self, msg: Any) -> None:
+        def add(m: Any) -> None:
+            gt = decode_ground_truth(m.data)
+            with self._lock:
+                self.truth[gt.stamp_ns] = gt
+                while len(self.truth) > 64:
+                    self.truth.popitem(last=False)
+        self._guard("ground_truth", add, msg)
+
+    def _push(self, stream: int, msg: Any) -> None:
+        for (_, cmsg), (_, dmsg) in self.sync.push(stream, stamp_to_ns(msg.header.stamp), msg):
+            self.counts["pairs"] += 1
+            if self.intrinsics is None:
+                self.counts["no_camera_info"] += 1
+                now = time.monotonic()
+                if now - self._warned_info > 5.0:
+                    self._warned_info = now
+                    self.get_logger().warning(f"no camera_info on {self.p['camera_info_topic']} yet: waiting "
+                                              f"({self.counts['no_camera_info']} frames skipped so far)")
+                continue
+            item = (cmsg, dmsg, self.intrinsics)
+            try:
+                self.queue.put_nowait(item)
+            except queue.Full:
+                try:
+                    self.queue.get_nowait()  # drop the oldest: the newest frame matters most
+                except queue.Empty:
+                    pass
+                self.counts["dropped"] += 1
+                self.get_logger().warning(f"processing is behind: {self.counts['dropped']} frames dropped so far",
+                                          throttle_duration_sec=5.0)
+                self.queue.put_nowait(item)
+
+    # -- worker thread ------------------------------------------------------------------------------
+
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            try:
+                cmsg, dmsg, k = self.queue.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                self._process(cmsg, dmsg, k)
+            except Exception as exc:  # noqa: BLE001 - keep the node alive on any per-frame failure
+                self.counts["errors"] += 1
+                self.get_logger().error(f"frame not processed: {type(exc).__name__}: {exc}",
+                                        throttle_duration_sec=2.0)
+
+    def _truth_for(self, stamp: int) -> Any:
+        deadline = time.monotonic() + float(self.p["gt_wait_s"])
+        while True:
+            with self._lock:
+                gt = self.truth.get(stamp)
+            if gt is not None or time.monotonic() >= deadline:
+                return gt
+            time.sleep(0.005)
+
+    def _process(self, cmsg: Any, dmsg: Any, k: Any) -> None:
+        gt = self._truth_for(stamp_to_ns(cmsg.header.stamp)) if self.p["masks"] == "gt" else None
+        if self.p["masks"] == "gt" and gt is None:
+            self.counts["errors"] += 1
+            self.get_logger().warning("no ground truth for a frame (masks:=gt): skipped", throttle_duration_sec=5.0)
+            return
+        frame = self.builder.build(cmsg, dmsg, k, color_topic=self.p["color_topic"],
+                                   depth_topic=self.p["depth_topic"], ground_truth=gt)
+        if frame is None:
+            return
+        result = self.processor(frame)
+        self._publish(frame, result, cmsg.header)
+        self.counts["processed"] += 1
+
+    def _publish(self, frame: Any, result: FrameResult, header: Any) -> None:
+        from geometry_msgs.msg import Pose, PoseArray
+        from std_msgs.msg import String
+
+        poses = PoseArray()
+        poses.header = header
+        for a in result.apples:
+            pose = Pose()
+            c = np.nan_to_num(np.asarray(a.center, float))
+            pose.position.x, pose.position.y, pose.position.z = (float(x) for x in c)
+            qx, qy, qz, qw = _quaternion_z_to(a.axis if a.axis is not None else np.zeros(3))
+            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = qx, qy, qz, qw
+            poses.poses.append(pose)
+        self.pub_markers.publish(self._markers(result, header))
+        self.pub_poses.publish(poses)
+        doc = json.loads(result.to_json())
+        latency_ms = (time.time_ns() - stamp_to_ns(header.stamp)) * 1e-6
+        doc["latency_ms"] = latency_ms
+        doc["dropped"] = self.counts["dropped"]
+        self.pub_json.publish(String(data=json.dumps(doc, separators=(",", ":"))))
+        if self.pub_apples is not None:
+            self.pub_apples.publish(self._apple_array(result, header))
+        if self.p["publish_debug_image"] and self.pub_debug.get_subscription_count():
+            img = annotate(frame.rgb, result.apples, frame.intrinsics, ids=result.ids, masks=result.measurement.masks)
+            self.pub_debug.publish(image_from_rgb(img, header))
+        self.latencies_ms.append(latency_ms)
+        if len(self.latencies_ms) > 10_000:
+            del self.latencies_ms[:5_000]
+
+    def _markers(self, result: FrameResult, header: Any) -> Any:
+        from builtin_interfaces.msg import Duration
+        from visualization_msgs.msg import Marker, MarkerArray
+
+        out = MarkerArray()
+        clear = Marker()
+        clear.header = header
+        clear.action = Marker.DELETEALL
+        out.markers.append(clear)
+        life_s = float(self.p["marker_lifetime_s"])
+        lifetime = Duration(sec=int(life_s), nanosec=int((life_s % 1) * 1e9))
+        for a, apple_id in zip(result.apples, result.ids):
+            c = np.asarray(a.center, float)
+            if not (np.all(np.isfinite(c)) and np.isfinite(a.radius)):
+                continue
+            base = dict(header=header, lifetime=lifetime, id=int(apple_id))
+            sphere = Marker(ns="apples", type=Marker.SPHERE, action=Marker.ADD, **base)
+            sphere.pose.position.x, sphere.pose.position.y, sphere.pose.position.z = (float(x) for x in c)
+            sphere.pose.orientation.w = 1.0
+            d = 2.0 * float(a.radius)
+            sphere.scale.x = sphere.scale.y = sphere.scale.z = d
+            sphere.color.r, sphere.color.g, sphere.color.b, sphere.color.a = 0.85, 0.1, 0.1, 0.6
+            out.markers.append(sphere)
+            text = Marker(ns="ids", type=Marker.TEXT_VIEW_FACING, action=Marker.ADD, **base)
+            text.pose.position.x, text.pose.position.y, text.pose.position.z = float(c[0]), float(c[1] - 1.4 * a.radius), float(c[2])
+            text.pose.orientation.w = 1.0
+            text.scale.z = 0.03
+            text.color.r = text.color.g = text.color.b = text.color.a = 1.0
+            text.text = f"{apple_id}: {100 * d:.1f} cm"
+            out.markers.append(text)
+            if a.axis is not None and np.all(np.isfinite(a.axis)) and a.axis_status in ARROW_RGB:
+                arrow = Marker(ns="axes", type=Marker.ARROW, action=Marker.ADD, **base)
+                from geometry_msgs.msg import Point
+
+                tip = c + np.asarray(a.axis, float) * 1.6 * float(a.radius)
+                arrow.points = [Point(x=float(c[0]), y=float(c[1]), z=float(c[2])),
+                                Point(x=float(tip[0]), y=float(tip[1]), z=float(tip[2]))]
+                arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.006, 0.012, 0.015
+                r, g, b = ARROW_RGB[a.axis_status]
+                arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = r / 255, g / 255, b / 255, 1.0
+                arrow.pose.orientation.w = 1.0
+                out.markers.append(arrow)
+        return out
+
+    def _apple_array(self, result: FrameResult, header: Any) -> Any:
+        from applefit_msgs.msg import Apple, AppleArray
+
+        msg = AppleArray()
+        msg.header = header
+        for a, apple_id, score in zip(result.apples, result.ids, result.measurement.scores):
+            m = Apple()
+            m.id = int(apple_id)
+            m.center.x, m.center.y, m.center.z = (float(x) for x in np.asarray(a.center, float))
+            m.radius, m.radius_sigma = float(a.radius), float(a.radius_sigma)
+            m.circle_radius, m.sphere_radius = float(a.circle_radius), float(a.sphere_radius)
+            if a.axis is not None and np.all(np.isfinite(a.axis)):
+                m.axis.x, m.axis.y, m.axis.z = (float(x) for x in a.axis)
+            m.axis_status, m.theta, m.method, m.status = a.axis_status, float(a.theta), a.method, a.status
+            m.score = float(score)
+            msg.apples.append(m)
+        return msg
+
+    def _log_stats(self) -> None:
+        c = self.counts
+        lat = np.array(self.latencies_ms[-500:]) if self.latencies_ms else None
+        text = (f"color {c['color']}, depth {c['depth']}, pairs {c['pairs']}, processed {c['processed']}, "
+                f"dropped {c['dropped']}, errors {c['errors']}, unique apples {self.processor.tracker.unique_count}")
+        if lat is not None:
+            if np.median(lat) < 60_000:
+                text += f", latency median {np.median(lat):.0f} ms p95 {np.percentile(lat, 95):.0f} ms"
+            else:  # recorded stamps (a bag played without restamp:=true): not a latency
+                text += ", latency n/a (stamps are not wall-clock time)"
+        _log(self, text)
+
+    def close(self) -> None:
+        if getattr(self, "worker", None) is not None:
+            self._stop.set()
+            self.worker.join(timeout=2.0)
+            self._log_stats()
+
+
+def main(argv: list[str] | None = None) -> int:
+    from nodes.common import run_node
+
+    return run_node(AppleEstimator, argv if argv is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""apple_receiver: write the apples the estimator publishes to a CSV (the thesis apple_data_receiver).
+
+    python -m nodes.apple_receiver --ros-args -p csv_path:=apples.csv
+
+Subscribes to the estimator's ``~/apples_json`` and appends one row per apple,
+thesis columns first (ID, Timestamp, X_m, Y_m, Z_m, Radius_cm, Theta_rad), then the
+rest of the applefit results columns; flushed per frame.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from typing import Any
+
+from rclpy.node import Node
+
+from applefit.results_csv import COLUMNS, ResultsCsvWriter
+from nodes.common import declare, incompatible_qos_logger, log_info, qos
+
+DEFAULTS: dict[str, Any] = {
+    "apples_topic": "/apple_estimator/apples_json",
+    "csv_path": "apple_data.csv",
+    "qos_reliability": "reliable",
+    "max_frames": 0,          # stop after this many frames (0 = never)
+    "idle_exit_s": 0.0,       # stop after this long without messages once some arrived (0 = never)
+}
+
+
+class AppleReceiver(Node):
+    def __init__(self) -> None:
+        super().__init__("apple_receiver")
+        self.p = declare(self, DEFAULTS)
+        self.done = False
+        self.exit_code = 0
+        self.frames = 0
+        self.rows = 0
+        self.latencies_ms: list[float] = []
+        self._last = 0.0
+        from rclpy.event_handler import SubscriptionEventCallbacks
+        from std_msgs.msg import String
+
+        self.writer = ResultsCsvWriter(self.p["csv_path"]).open()
+        ev = SubscriptionEventCallbacks(incompatible_qos=incompatible_qos_logger(self, f"subscription {self.p['apples_topic']}"))
+        self.sub = self.create_subscription(String, self.p["apples_topic"], self._on_apples,
+                                            qos(self.p["qos_reliability"], 50, node=self), event_callbacks=ev)
+        if float(self.p["idle_exit_s"]) > 0:
+            self.create_timer(0.2, self._check_idle)
+        self.get_logger().info(f"writing {self.p['apples_topic']} to {self.p['csv_path']}")
+
+    def _on_apples(self, msg: Any) -> None:
+        self._last = time.monotonic()
+        try:
+            doc = json.loads(msg.data)
+            rows = [{k: v for k, v in a.items() if k in COLUMNS} for a in doc["apples"]]
+            self.writer.write_frame(rows)
+        except Exception as exc:  # noqa: BLE001 - a malformed message never kills the node
+            self.get_logger().warning(f"message ignored ({type(exc).__name__}: {exc})", throttle_duration_sec=2.0)
+            return
+        self.frames += 1
+        self.rows += len(rows)
+        if "latency_ms" in doc:
+            self.latencies_ms.append(float(doc["latency_ms"]))
+        for r in rows:
+            self.get_logger().debug(f"apple {r['ID']}: center ({r['X_m']:.3f}, {r['Y_m']:.3f}, {r['Z_m']:.3f}) m, "
+                                    f"radius {r['Radius_cm']} cm, theta {r['Theta_rad']}")
+        if int(self.p["max_frames"]) and self.frames >= int(self.p["max_frames"]):
+            self.done = True
+
+    def _check_idle(self) -> None:
+        if self.frames and time.monotonic() - self._last > float(self.p["idle_exit_s"]):
+            self.done = True
+
+    def close(self) -> None:
+        self.writer.close()
+        log_info(self, f"{self.frames} frames, {self.rows} apples written to {self.p['csv_path']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from nodes.common import run_node
+
+    return run_node(AppleReceiver, argv if argv is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
