@@ -66,8 +66,10 @@ def _headline_line(s: dict[str, Any]) -> str:
         maes = ", ".join(f"{m.label.lower()} {h['mae_mm'][m.key]:.2f}" for m in METHODS
                          if h["mae_mm"][m.key] == h["mae_mm"][m.key])
         parts.append(f"diameter MAE mm: {maes}")
-    for p in s.get("notes", [])[:1]:
-        parts.append(f"note: {p}")
+    for p in s.get("problems", [])[:1]:
+        parts.append(f"problem: {p}")
+    if h["rows"] == 0 and not s.get("problems"):
+        parts.append("the run has no apples")
     return "; ".join(parts)
 
 
@@ -214,12 +216,18 @@ def build_comparison(
         table, truth_info = _with_truth(table, ground_truth, ground_truth_key, own)
         s = summarize(table, title=f"{title}: {label}", source=source, band_cm=reference_band_cm, crb=crb,
                       truth_info=truth_info, notes=own)
+        s["problems"] = own
         problems += [f"{label}: {p}" for p in own]
         labelled.append((label, s))
         tables.append(table)
     summary: dict[str, Any] = {"title": title, "generated": _now(), "problems": problems,
                                "runs": [{"label": label, "summary": s} for label, s in labelled]}
-    figures: dict[str, str | None] = {"compare": plots.compare_bars(labelled)}
+    figures: dict[str, str | None] = {
+        "compare": plots.compare_bars(labelled),
+        "compare_rmse": plots.compare_distance_rmse(labelled),
+        "compare_diameters": plots.compare_diameters([(label, t) for (label, _), t in zip(labelled, tables)],
+                                                     reference_band_cm),
+    }
     page = html_page.render(labelled, figures, title=title, generated=summary["generated"])
     html_path, json_path = _write(Path(out_dir), "compare", page, summary)
     return ReportResult(html_path, json_path, summary, problems)

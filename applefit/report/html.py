@@ -31,7 +31,7 @@ td.l,th.l{text-align:left}tr.sep td{border-top:2px solid #9aa7b3}
 .card b{display:block;font-size:1.35em}.card span{color:#5b6670;font-size:.85em}
 img{max-width:100%;height:auto;border:1px solid #e3e7eb;margin:6px 0}
 .swatch{display:inline-block;width:10px;height:10px;border-radius:2px;margin-right:5px}
-.muted{color:#7a858f}code{background:#f1f3f5;padding:0 3px;border-radius:3px}
+.muted{color:#7a858f}.scroll{overflow-x:auto}td.l{white-space:nowrap}code{background:#f1f3f5;padding:0 3px;border-radius:3px}
 """
 
 
@@ -78,7 +78,7 @@ def metric_table(runs: Runs, rows: Sequence[tuple[str, str, Callable[[dict[str, 
     ``metrics`` items: (dict key, column title, format kind).
     """
     multi = len(runs) > 1
-    out = ["<table>", "<tr>"]
+    out = ['<div class="scroll"><table>', "<tr>"]
     span = ' rowspan="2"' if multi else ""
     if first_header:
         out.append(f'<th class="l"{span}>{esc(first_header)}</th>')
@@ -103,7 +103,7 @@ def metric_table(runs: Runs, rows: Sequence[tuple[str, str, Callable[[dict[str, 
                 out.append(f"<td>{fmt(None if v is None else v.get(mkey), kind)}</td>")
         out.append("</tr>")
         previous_group = group
-    out.append("</table>")
+    out.append("</table></div>")
     return "".join(out)
 
 
@@ -129,6 +129,8 @@ def _bin_rows(runs: Runs, family: str) -> list[tuple[str, str, Callable[[dict[st
 
 
 def _img(uri: str | None, alt: str, missing: str) -> str:
+    if uri is None and not missing:
+        return ""
     if uri is None:
         return f'<p class="muted">{esc(missing)}</p>'
     return f'<img src="{uri}" alt="{esc(alt)}">'
@@ -179,8 +181,13 @@ def _notes(runs: Runs) -> str:
 
 
 def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated: str) -> str:
-    """The HTML page for one run (``len(runs) == 1``) or a comparison."""
+    """The HTML page for one run (``len(runs) == 1``) or a comparison.
+
+    Figures missing from ``figures`` are left out; those present but None show why.
+    """
     multi = len(runs) > 1
+    # A comparison has no per-run figures: leave their places empty.
+    img: Callable[[str | None, str, str], str] = (lambda uri, alt, missing: "") if multi else _img
     parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{esc(title)}</title>"
              f"<style>{CSS}</style></head><body>", f"<h1>{esc(title)}</h1>"]
     for label, s in runs:
@@ -211,7 +218,7 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
         ov_metrics += [("band_share", f"in {band[0]}-{band[1]} cm", "pct"),
                        ("band_share_per_apple", "in band, per apple", "pct")]
     parts.append(metric_table(runs, [("", m.key, lambda s, k=m.key: s["overview"][k]) for m in METHODS], ov_metrics))
-    parts.append(_img(figures.get("diameters"), "diameter distributions", "No diameters to plot."))
+    parts.append(img(figures.get("diameters"), "diameter distributions", "No diameters to plot."))
 
     if any_gt:
         parts.append("<h2>Accuracy against the ground truth</h2>")
@@ -225,13 +232,13 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
         parts.append("<h3>Per distance bin</h3>")
         parts.append(metric_table(runs, _bin_rows(runs, "distance_bins"),
                                   (*ERROR_METRICS, ("crb", "Cramer-Rao (mm)", "mm3")), first_header="distance"))
-        parts.append(_img(figures.get("error_distance"), "error vs distance", ""))
+        parts.append(img(figures.get("error_distance"), "error vs distance", ""))
         vrows = _bin_rows(runs, "visibility_bins")
         parts.append("<h3>Per visibility bin</h3>")
         if vrows:
             parts.append(metric_table(runs, vrows, (*ERROR_METRICS, ("crb", "Cramer-Rao (mm)", "mm3")),
                                       first_header="visible"))
-            parts.append(_img(figures.get("error_visibility"), "error vs visibility", ""))
+            parts.append(img(figures.get("error_visibility"), "error vs visibility", ""))
         else:
             parts.append("<p class='muted'>The ground truth has no visible fraction.</p>")
         parts.append("<h3>Bland-Altman against the truth</h3>")
@@ -239,9 +246,9 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
             "all_vs_truth_bland_altman", {}).get(k)) for m in METHODS],
             (("n", "n", "n"), ("bias_mm", "bias (mm)", "mm"), ("sd_mm", "SD (mm)", "mm"),
              ("loa_low_mm", "lower limit (mm)", "mm"), ("loa_high_mm", "upper limit (mm)", "mm"))))
-        parts.append(_img(figures.get("ba_truth"), "Bland-Altman vs truth", ""))
+        parts.append(img(figures.get("ba_truth"), "Bland-Altman vs truth", ""))
         parts.append("<h3>Cumulative distribution of the absolute error</h3>")
-        parts.append(_img(figures.get("cdf"), "CDF of absolute error", ""))
+        parts.append(img(figures.get("cdf"), "CDF of absolute error", ""))
         parts.append("<h3>3D axis error</h3>")
         if any((s.get("accuracy") or {}).get("axis") for _, s in runs):
             amet = (("n", "n", "n"), ("median_deg", "median", "deg"), ("mean_deg", "mean", "deg"),
@@ -255,7 +262,7 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
             arows += [("distance", b["bin"], lambda s, i=i: (((s.get("accuracy") or {}).get("axis") or {}).get(
                 "distance_bins") or [None] * 9)[i]) for i, b in enumerate(ref["accuracy"]["axis"]["distance_bins"])]
             parts.append(metric_table(runs, arows, amet, first_header="group", method_header="case"))
-            parts.append(_img(figures.get("axis"), "axis error", ""))
+            parts.append(img(figures.get("axis"), "axis error", ""))
         else:
             parts.append("<p class='muted'>No apple has both an estimated and a true axis.</p>")
 
@@ -267,7 +274,7 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
     parts.append(metric_table(runs, pair_rows, (("n", "n", "n"), ("bias_mm", "bias (mm)", "mm"), ("sd_mm", "SD (mm)", "mm"),
                                                 ("loa_low_mm", "lower limit (mm)", "mm"),
                                                 ("loa_high_mm", "upper limit (mm)", "mm")), method_header="pair"))
-    parts.append(_img(figures.get("ba_methods"), "Bland-Altman between methods", "No detections to compare."))
+    parts.append(img(figures.get("ba_methods"), "Bland-Altman between methods", "No detections to compare."))
 
     parts.append("<h2>Per-apple consistency across frames</h2>")
     parts.append("<p>For each apple ID seen in at least two frames: the standard deviation of its diameter over "
@@ -277,11 +284,13 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
     parts.append(metric_table(runs, [("", m.key, lambda s, k=m.key: s["consistency"][k]) for m in METHODS],
                               (("n_apples", "apples (≥2 frames)", "n"), ("median_sd_mm", "median SD (mm)", "mm"),
                                ("p90_sd_mm", "90th pct SD (mm)", "mm"), ("pooled_sd_mm", "pooled SD (mm)", "mm"))))
-    parts.append(_img(figures.get("consistency"), "per-apple consistency",
+    parts.append(img(figures.get("consistency"), "per-apple consistency",
                       "No apple ID was seen in two or more frames."))
-    if figures.get("compare"):
+    if multi and any(figures.get(k) for k in ("compare", "compare_rmse", "compare_diameters")):
         parts.append("<h2>Runs side by side</h2>")
-        parts.append(_img(figures.get("compare"), "comparison", ""))
+        for key in ("compare", "compare_rmse", "compare_diameters"):
+            if figures.get(key):
+                parts.append(f'<img src="{figures[key]}" alt="{key}">')
 
     parts.append("<h2>Status of the estimates</h2>")
     statuses = sorted({k for _, s in runs for k in s["status_counts"]})

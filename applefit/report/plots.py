@@ -355,8 +355,59 @@ def compare_bars(summaries: Sequence[tuple[str, dict[str, Any]]]) -> str | None:
     return _png(fig)
 
 
+def compare_distance_rmse(summaries: Sequence[tuple[str, dict[str, Any]]]) -> str | None:
+    """RMSE per distance bin of each run (thesis circle and recommended), with each run's Cramer-Rao curve."""
+    with_truth = [(label, s) for label, s in summaries if s.get("accuracy")]
+    if not with_truth:
+        return None
+    fig, axes = _figure(8.0, 4.6)
+    ax = axes[0, 0]
+    centers = _bin_centers(DISTANCE_BINS_M)
+    styles = ["-", "--", ":", "-."]
+    for j, (label, s) in enumerate(with_truth):
+        ls = styles[j % len(styles)]
+        for key in ("circle", "sphere", "recommended"):
+            m = METHOD_BY_KEY[key]
+            rmse = np.array([b["methods"][key]["rmse_mm"] for b in s["accuracy"]["distance_bins"]], float)
+            ax.plot(centers, rmse, ls, marker="o", color=m.color, label=f"{label}: {m.label}")
+        curve = s["crb_curve"]
+        ax.plot(curve["range_m"], curve["diameter_sigma_mm"], ls, color=CRB_COLOR, lw=0.9,
+                label=f"{label}: Cramer-Rao bound")
+    ax.set_yscale("log")
+    ax.set_xlabel("distance (m)")
+    ax.set_ylabel("diameter RMSE / 1-sigma bound (mm, log)")
+    ax.set_title("Accuracy per distance bin, runs side by side")
+    ax.legend(fontsize=7, ncol=2)
+    return _png(fig)
+
+
+def compare_diameters(tables: Sequence[tuple[str, ApplesTable]], band_cm: Sequence[float] | None) -> str | None:
+    """Recommended-diameter histograms of several runs on one axis."""
+    vals = [(label, 2000.0 * t["radius_m"][np.isfinite(t["radius_m"])]) for label, t in tables]
+    vals = [(label, v) for label, v in vals if v.size]
+    if not vals:
+        return None
+    allv = np.concatenate([v for _, v in vals])
+    edges = np.linspace(*np.percentile(allv, [0.5, 99.5]), 36)
+    fig, axes = _figure(8.0, 4.2)
+    ax = axes[0, 0]
+    colors = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a"]
+    for j, (label, v) in enumerate(vals):
+        ax.hist(v, bins=edges, histtype="step", lw=1.8, color=colors[j % len(colors)], label=f"{label} (n={v.size})")
+    if band_cm:
+        ax.axvspan(band_cm[0] * 10, band_cm[1] * 10, color="#f2d22e", alpha=0.18,
+                   label=f"reference band {band_cm[0]}-{band_cm[1]} cm")
+    ax.set_xlabel("recommended diameter (mm)")
+    ax.set_ylabel("detections (apple x frame)")
+    ax.set_title("Recommended diameter distribution per run")
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
 __all__ = [
     "abs_error_cdf",
+    "compare_diameters",
+    "compare_distance_rmse",
     "axis_error",
     "bland_altman_methods",
     "bland_altman_truth",
