@@ -91,7 +91,12 @@ def _records(buf: _Buf, result: SalvageResult, schemas: dict[int, tuple[str, str
         if buf.left < 9:
             raise Damaged("file ends inside a record header")
         op = buf.take(1)[0]
-        body = _Buf(buf.take(buf.u64()))
+        length = buf.u64()
+        if op == _OP_CHUNK and not nested and length > buf.left:
+            # A chunk cut short: its uncompressed records up to the cut are still readable.
+            yield from _torn_chunk(_Buf(buf.take(buf.left)), result, schemas)
+            raise Damaged("file ends inside a chunk")
+        body = _Buf(buf.take(length))
         if op == _OP_SCHEMA:
             sid = body.u16()
             name, encoding = body.string(), body.string()
@@ -118,6 +123,22 @@ def _records(buf: _Buf, result: SalvageResult, schemas: dict[int, tuple[str, str
             yield from _records(_Buf(data), result, schemas, nested=True)
         elif op in (_OP_FOOTER, _OP_DATA_END):
             return
+
+
+def _torn_chunk(body: _Buf, result: SalvageResult, schemas: dict[int, tuple[str, str, str]]
+                ) -> Iterator[tuple[int, int, bytes]]:
+    try:
+        body.u64(), body.u64(), body.u64(), body.u32()  # start/end time, size, crc
+        compression = body.string()
+        body.u64()  # declared records length (beyond the cut)
+    except Damaged:
+        return
+    if compression != "":
+        return  # a compressed stream cannot be decoded past a cut
+    try:
+        yield from _records(_Buf(body.take(body.left)), result, schemas, nested=True)
+    except Damaged:
+        return
 
 
 def salvage_mcap(path: str | Path, result: SalvageResult) -> Iterator[tuple[SalvagedChannel, int, bytes]]:
