@@ -84,7 +84,7 @@ def ransac(data: np.ndarray, model: BatchModel, *, residual_threshold: float, ma
     if n < m:
         return none
     t = float(residual_threshold)
-    score = data if score_points is None or n <= score_points else data[rng.choice(n, score_points, replace=False)]
+    score = data if score_points is None or n <= score_points else data[rng.integers(0, n, score_points)]
     best_cost = math.inf
     best_params: np.ndarray | None = None
     trials = 0

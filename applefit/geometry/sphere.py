@@ -113,7 +113,7 @@ def _lm(fun, x0: np.ndarray, *, iterations: int) -> tuple[np.ndarray, np.ndarray
             break
         x, res, jac = x + step, res_new, jac_new
         lam = max(lam * 0.1, 1e-9)
-        done = cost - cost_new <= 1e-6 * cost or float(np.abs(step).max()) < 1e-7  # 0.1 micrometre
+        done = cost - cost_new <= 1e-5 * cost or float(np.abs(step).max()) < 1e-6  # 1 micrometre
         cost = cost_new
         if done:
             break
@@ -124,43 +124,84 @@ def _lm(fun, x0: np.ndarray, *, iterations: int) -> tuple[np.ndarray, np.ndarray
     return x, inv, res
 
 
-def _orthogonal(points: np.ndarray, fixed_radius: float | None):
-    def fun(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d = points - x[:3]
-        n = np.sqrt(np.einsum("ij,ij->i", d, d))
-        n = np.maximum(n, 1e-12)
-        r = x[3] if fixed_radius is None else fixed_radius
-        jac = np.empty((len(points), 4 if fixed_radius is None else 3))
-        jac[:, :3] = -d / n[:, None]
-        if fixed_radius is None:
-            jac[:, 3] = -1.0
-        return n - r, jac
-    return fun
+class _Residuals:
+    """Least-squares residuals of a fixed cloud, with per-point quantities computed once.
 
-
-def _ray(points: np.ndarray, origin: np.ndarray, fixed_radius: float | None):
-    """Residuals along the viewing rays: measured range minus the range where the ray meets the sphere.
-
-    ``points`` are relative to ``origin`` (the camera center expressed in the same local frame).
-    Rays that graze or miss the sphere are clamped at a grazing angle of about 84 degrees: their
-    depth is unreliable anyway and the clamp keeps the derivatives finite.
+    ``kind="ray"``: measured range minus the range where the point's viewing ray (from
+    ``camera``) meets the sphere; rays that graze or miss it are clamped at a grazing angle of
+    about 84 degrees (their depth is unreliable anyway, and the clamp keeps derivatives finite).
+    ``kind="orthogonal"``: |p - c| - r.
     """
-    rel = points - origin
-    t = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-    u = rel / t[:, None]
 
-    def fun(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        c = x[:3] - origin
-        r = x[3] if fixed_radius is None else fixed_radius
-        b = u @ c
-        s = np.sqrt(np.maximum(b * b - (c @ c - r * r), (0.1 * r) ** 2))
-        res = t - b + s
-        # residual = t - (b - s): d/dc = u (b/s - 1) - c/s, d/dr = r/s
-        inv_s = 1.0 / s
-        jc = u * (b * inv_s - 1.0)[:, None] - np.outer(inv_s, c)
-        jac = jc if fixed_radius is not None else np.column_stack([jc, r * inv_s])
-        return res, jac
-    return fun
+    def __init__(self, points: np.ndarray, kind: str, camera: np.ndarray | None = None) -> None:
+        if kind not in ("ray", "orthogonal"):
+            raise ValueError(f"residual must be 'ray' or 'orthogonal', got {kind!r}")
+        self.kind = kind
+        self.points = points
+        self.camera = np.zeros(3) if camera is None else np.asarray(camera, float)
+        if kind == "ray":
+            rel = points - self.camera
+            self.t = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+            self.u = [np.ascontiguousarray(rel[:, i] / self.t) for i in range(3)]
+
+    def abs(self, params: np.ndarray) -> np.ndarray:
+        """Absolute residuals of every point for one sphere."""
+        if self.kind == "orthogonal":
+            return sphere_residuals(params, self.points)
+        cx, cy, cz = (params[i] - self.camera[i] for i in range(3))
+        r = params[3]
+        ux, uy, uz = self.u
+        b = ux * cx + uy * cy + uz * cz
+        s = np.sqrt(np.maximum(b * b - (cx * cx + cy * cy + cz * cz - r * r), (0.1 * r) ** 2))
+        return np.abs(self.t - b + s)
+
+    def function(self, select: np.ndarray | None, fixed_radius: float | None):
+        """``fun(x) -> (residuals, jacobian)`` on the selected points, for :func:`_lm`."""
+        k = 4 if fixed_radius is None else 3
+        if self.kind == "orthogonal":
+            pts = self.points if select is None else self.points[select]
+
+            def ortho(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                d = pts - x[:3]
+                n = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-12)
+                jac = np.empty((len(pts), k))
+                jac[:, :3] = -d / n[:, None]
+                if k == 4:
+                    jac[:, 3] = -1.0
+                return n - (x[3] if fixed_radius is None else fixed_radius), jac
+            return ortho
+        t = self.t if select is None else self.t[select]
+        ux, uy, uz = self.u if select is None else (a[select] for a in self.u)
+        cam = self.camera
+
+        def ray(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            cx, cy, cz = x[0] - cam[0], x[1] - cam[1], x[2] - cam[2]
+            r = x[3] if fixed_radius is None else fixed_radius
+            b = ux * cx + uy * cy + uz * cz
+            s = np.sqrt(np.maximum(b * b - (cx * cx + cy * cy + cz * cz - r * r), (0.1 * r) ** 2))
+            inv_s = 1.0 / s
+            g = b * inv_s - 1.0
+            # residual = t - (b - s): d/dc = u (b/s - 1) - c/s, d/dr = r/s
+            jac = np.empty((len(t), k))
+            jac[:, 0] = ux * g - cx * inv_s
+            jac[:, 1] = uy * g - cy * inv_s
+            jac[:, 2] = uz * g - cz * inv_s
+            if k == 4:
+                jac[:, 3] = r * inv_s
+            return t - b + s, jac
+        return ray
+
+    def refine(self, params: np.ndarray, select: np.ndarray | None = None, *, iterations: int = 15,
+               fixed_radius: float | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        x0 = np.asarray(params[:3] if fixed_radius is not None else params[:4], dtype=float)
+        x, inv, res = _lm(self.function(select, fixed_radius), x0, iterations=iterations)
+        if fixed_radius is not None:
+            x = np.concatenate([x, [fixed_radius]])
+            if inv is not None:
+                full = np.zeros((4, 4))
+                full[:3, :3] = inv
+                inv = full
+        return x, inv, res
 
 
 def refine_sphere(points: np.ndarray, params: np.ndarray, *, iterations: int = 15,
@@ -176,21 +217,8 @@ def refine_sphere(points: np.ndarray, params: np.ndarray, *, iterations: int = 1
     With ``fixed_radius`` only the center moves (a constrained refit at a prior bound).
     Returns the parameters (4,), (J^T J)^-1 and the residuals.
     """
-    if residual == "orthogonal":
-        fun = _orthogonal(points, fixed_radius)
-    elif residual == "ray":
-        fun = _ray(points, np.zeros(3) if camera is None else np.asarray(camera, float), fixed_radius)
-    else:
-        raise ValueError(f"residual must be 'ray' or 'orthogonal', got {residual!r}")
-    x0 = np.asarray(params[:3] if fixed_radius is not None else params[:4], dtype=float)
-    x, inv, res = _lm(fun, x0, iterations=iterations)
-    if fixed_radius is not None:
-        x = np.concatenate([x, [fixed_radius]])
-        if inv is not None:
-            full = np.zeros((4, 4))
-            full[:3, :3] = inv
-            inv = full
-    return x, inv, res
+    return _Residuals(np.asarray(points, float), residual, camera).refine(
+        params, iterations=iterations, fixed_radius=fixed_radius)
 
 
 @dataclass(slots=True)
@@ -283,22 +311,27 @@ def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: 
                    stop_probability=stop_probability, batch_size=batch_size, local_steps=0, rng=rng)
     if found.params is None:
         return SphereFit(status="ransac_failed", inliers=np.zeros(len(pts), dtype=bool), n_trials=found.n_trials)
-    inliers = sphere_residuals(found.params, local) < inlier_threshold_m
-    inl = local[inliers]
-    if len(inl) < 4:
+    inliers = found.inliers if sub is local else sphere_residuals(found.params, local) < inlier_threshold_m
+    if inliers.sum() < 4:
         return SphereFit(status="ransac_failed", inliers=inliers, n_trials=found.n_trials)
-    seed = taubin_sphere(inl)
+    inl = local[inliers]
+    # The seed needs no more than a few hundred points: the least squares polishes it.
+    seed = taubin_sphere(inl if len(inl) <= 512 else inl[rng.integers(0, len(inl), 512)])
     if seed is None or not np.all(np.isfinite(seed)) or not 0.5 * radius_min_m < seed[3] < 2.0 * radius_max_m:
         seed = found.params
-    params, inv, res = refine_sphere(inl, seed, iterations=refine_iterations, residual=residual, camera=cam)
+    cloud = _Residuals(local, residual, cam)
+    # Local optimisation: re-select the inliers with the better sphere, by the residual the least
+    # squares minimises (along the rays, a point near the limb a few mm off the surface is far
+    # off along its ray and must go), fit, and refit once more if the set still moved.
+    again = cloud.abs(seed) < inlier_threshold_m
+    if again.sum() >= 4:
+        inliers = again
+    params, inv, res = cloud.refine(seed, inliers, iterations=refine_iterations)
     if np.all(np.isfinite(params)):
-        # One local-optimisation pass: the refined sphere usually claims inliers the noisy
-        # minimal sample missed (or drops a few it took).
-        again = sphere_residuals(params, local) < inlier_threshold_m
+        again = cloud.abs(params) < inlier_threshold_m
         if again.sum() >= 4 and np.count_nonzero(again != inliers) > 0.01 * len(local):
-            inliers, inl = again, local[again]
-            params, inv, res = refine_sphere(inl, params, iterations=refine_iterations, residual=residual,
-                                             camera=cam)
+            inliers = again
+            params, inv, res = cloud.refine(params, inliers, iterations=refine_iterations)
     status = "ok"
     unconstrained = float(params[3])
     sigma_r = float("nan")
@@ -310,8 +343,8 @@ def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: 
         bound = radius_max_m if params[3] > radius_max_m else radius_min_m
         status = "radius_at_min" if bound == radius_min_m else "radius_at_max"
         start = params if np.all(np.isfinite(params)) else found.params
-        params, inv, res = refine_sphere(inl, np.concatenate([start[:3], [bound]]), iterations=refine_iterations,
-                                         fixed_radius=bound, residual=residual, camera=cam)
+        params, inv, res = cloud.refine(np.concatenate([start[:3], [bound]]), inliers, iterations=refine_iterations,
+                                        fixed_radius=bound)
         # At a bound the data wanted a radius outside the prior: the fit is weak evidence of the size.
         gap = abs(unconstrained - bound) if np.isfinite(unconstrained) else 0.0
         sigma_r = float(max(np.nan_to_num(sigma_r), gap, 0.25 * (radius_max_m - radius_min_m)))
