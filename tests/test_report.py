@@ -144,7 +144,8 @@ def test_cramer_rao_numbers(truth_report) -> None:
     assert np.all(np.diff(curve[::4]) > 0)  # worse farther away
     assert np.all(np.asarray(s["crb_curve"]["diameter_sigma_mm_half_visible"]) > curve)
     # Per bin: the RMS over the bin's rows of each apple's own bound (truth radius, range, visible fraction).
-    own = np.array([2000.0 * radius_crb_m(r, d, visible_fraction=v) for r, d, v in zip(k["gt"], k["dist"], k["vis"])])
+    own = np.array([2000.0 * radius_crb_m(r, d, visible_fraction=v, correlation_length_px=2 * math.sqrt(2))
+                    for r, d, v in zip(k["gt"], k["dist"], k["vis"])])
     for b, (lo, hi) in zip(s["accuracy"]["distance_bins"], [(0.3, 0.6), (0.6, 1.0), (1.0, 1.5), (1.5, 2.0)]):
         sel = (k["dist"] >= lo) & (k["dist"] < hi)
         assert b["crb_rms_mm"] == pytest.approx(np.sqrt(np.mean(own[sel] ** 2)), rel=0.05)

@@ -10,11 +10,16 @@ from scipy.optimize import least_squares
 
 from applefit.camera import D435_640x480
 from applefit.geometry.noise import DepthNoiseModel
+from applefit.camera import D435_1280x720
 from applefit.report.bounds import (
+    D435_CORRELATION_LENGTH_PX,
+    cap_pixels,
     correlation_pixels,
     depth_jacobian,
+    effective_points,
     radius_crb_from_points,
     radius_crb_m,
+    radius_sigma_correlated_m,
     visible_cap_points,
 )
 
@@ -88,15 +93,65 @@ def test_bound_scales_as_physics_says() -> None:
     base = radius_crb_m(0.0375, 1.0)
     # Twice the disparity noise: twice the bound (the information is quadratic in 1/sigma).
     assert radius_crb_m(0.0375, 1.0, noise=DepthNoiseModel(sigma_disparity_px=0.16)) == pytest.approx(2 * base)
-    # Correlated noise with k pixels per independent sample: sqrt(k) times the bound.
+    # k pixels per independent sample divide the information: sqrt(k) times the bound.
+    center = np.array([0.0, 0.0, 1.0])
+    pts = visible_cap_points(center, 0.0375)
+    sigma = DepthNoiseModel().sigma_z_m(pts[:, 2])
     k = correlation_pixels(3.0)
     assert k == pytest.approx(2 * math.pi * 9)
-    assert radius_crb_m(0.0375, 1.0, correlation_length_px=3.0) == pytest.approx(math.sqrt(k) * base)
+    assert radius_crb_from_points(pts, center, 0.0375, sigma, pixels_per_independent_sample=k) == pytest.approx(
+        math.sqrt(k) * radius_crb_from_points(pts, center, 0.0375, sigma))
+    # Correlated noise: worse than independent pixels, better than the 2D-cell approximation.
+    corr = radius_crb_m(0.0375, 1.0, correlation_length_px=3.0)
+    assert base < corr < math.sqrt(k) * base
+    assert effective_points(0.0375, 1.0, correlation_length_px=3.0) < len(pts) / 4
     # Farther and less visible is worse; at 1280x720 (more pixels) it is better.
     assert radius_crb_m(0.0375, 1.5) > base
     assert radius_crb_m(0.0375, 1.0, visible_fraction=0.4) > base
-    from applefit.camera import D435_1280x720
     assert radius_crb_m(0.0375, 1.0, intrinsics=D435_1280x720) < base
+
+
+def test_correlated_precision_matches_dense_covariance() -> None:
+    # The filtered computation equals the sandwich covariance with the full N x N correlation matrix.
+    center, radius, length = np.array([0.02, 0.01, 1.4]), 0.04, 2.5
+    pts, uv = cap_pixels(center, radius, visible_fraction=0.8)
+    sigma = DepthNoiseModel().sigma_z_m(pts[:, 2])
+    jac = depth_jacobian(pts, center, radius)
+    rho = np.exp(-((uv[:, None, :] - uv[None, :, :]) ** 2).sum(-1) / (2 * length**2))
+    cov = rho * sigma[:, None] * sigma[None, :]
+    g = jac / sigma[:, None] ** 2
+    a = np.linalg.inv(g.T @ jac)
+    dense = math.sqrt((a @ g.T @ cov @ g @ a)[3, 3])
+    fast = radius_sigma_correlated_m(pts, uv, center, radius, sigma, correlation_length_px=length)
+    assert fast == pytest.approx(dense, rel=0.01)
+    assert radius_sigma_correlated_m(pts, uv, center, radius, sigma, correlation_length_px=0.0) == pytest.approx(
+        radius_crb_from_points(pts, center, radius, sigma))
+
+
+def test_correlated_precision_matches_monte_carlo_with_synth_noise() -> None:
+    # Least-squares fits on depth with applefit.synth's correlated D435 noise field scatter as predicted.
+    sensor = pytest.importorskip("applefit.synth.sensor")
+    model = sensor.DepthSensorModel()
+    assert D435_CORRELATION_LENGTH_PX == pytest.approx(math.sqrt(2) * model.corr_sigma_px)  # same noise model
+    rng = np.random.default_rng(11)
+    center, radius = np.array([0.0, 0.0, 0.8]), 0.0375
+    pts, uv = cap_pixels(center, radius)
+    rays = pts / pts[:, 2:3]
+    sigma = model.noise.sigma_z_m(pts[:, 2])
+    predicted = radius_sigma_correlated_m(pts, uv, center, radius, sigma,
+                                          correlation_length_px=D435_CORRELATION_LENGTH_PX)
+    truth = np.r_[center, radius]
+    radii = []
+    for _ in range(120):
+        field = sensor.correlated_noise(rng, (480, 640), model.corr_sigma_px)[uv[:, 1], uv[:, 0]]
+        z_meas = pts[:, 2] + sigma * field
+
+        def residual(p: np.ndarray, z_meas: np.ndarray = z_meas) -> np.ndarray:
+            return (_depth_along_rays(rays, p) - z_meas) / sigma
+        radii.append(least_squares(residual, truth + [0.002, -0.002, 0.004, 0.002], method="lm").x[3])
+    assert np.std(radii, ddof=1) == pytest.approx(predicted, rel=0.2)
+    # ... and far more than the independent-pixel bound predicts.
+    assert np.std(radii, ddof=1) > 3 * radius_crb_from_points(pts, center, radius, sigma)
 
 
 def test_degenerate_caps_give_inf() -> None:

@@ -14,13 +14,23 @@ The Fisher information of (cx, cy, cz, R) is J^T Sigma^-1 J summed over the
 pixels, and the bound on R is sqrt of the (R, R) element of its inverse.
 
 Spatially correlated depth noise (stereo matching windows, the D435's spatial
-filter) carries less information than independent pixels: the effective number
-of points is about N / k, with k pixels per independent sample. For a Gaussian
-autocorrelation exp(-r^2 / (2 L^2)) of length L pixels, averaging over an area A
-much larger than L^2 gives variance sigma^2 2 pi L^2 / A, so k = max(1, 2 pi L^2)
-(exact for the mean depth, an approximation for the other directions). Noise
-correlated over the whole apple is mostly a common offset, which moves cz rather
-than R, so this k is conservative for the radius.
+filter) carries less information than independent pixels: neighbouring pixels
+share their error, so the effective number of points is smaller than N. Two ways
+are offered. :func:`fisher_information` divides the information by k pixels per
+independent sample; for a Gaussian autocorrelation exp(-r^2 / (2 L^2)) of length
+L pixels, averaging over an area much larger than L^2 gives k = 2 pi L^2
+(:func:`correlation_pixels`; exact for the mean depth). For the radius that is
+too pessimistic (its information sits in the thin annulus near the limb, where
+fewer pixels share an error than in a 2D cell), so :func:`radius_crb_m` with
+``correlation_length_px > 0`` computes the exact covariance of the least-squares
+fit under that correlation, (J^T W J)^-1 J^T W S W J (J^T W J)^-1 with W the
+independent-pixel weights and S the correlated covariance, by Gaussian filtering
+on the pixel grid (no N x N matrix). That is the precision limit of fits that
+treat pixels as independent (applefit's and the common ones); the strict
+Cramer-Rao bound of perfectly smooth correlated noise is not physical (such noise
+could be predicted and removed). :func:`effective_points` reports N_eff. Noise
+correlated over the whole apple is mostly a common offset, which moves cz
+rather than R.
 
 Pixels seen at grazing incidence carry, in this model, huge information (dZ/dR
 grows as 1/cos(incidence)); real stereo depth there is invalid or flying, so they
@@ -31,11 +41,17 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from applefit.camera import D435_640x480, CameraIntrinsics
 from applefit.errors import InputError
 from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
+
+
+#: Depth-noise correlation length (pixels) of applefit.synth's D435 model: white noise filtered with a
+#: Gaussian of sigma 2 px has a Gaussian autocorrelation of length 2 sqrt(2) px.
+D435_CORRELATION_LENGTH_PX = 2.0 * math.sqrt(2.0)
 
 
 def depth_jacobian(points_m: np.ndarray, center_m: np.ndarray, radius_m: float) -> np.ndarray:
@@ -103,7 +119,21 @@ def visible_cap_points(
     max_incidence_deg: float = 80.0,
     occluded_side: tuple[float, float] = (1.0, 0.0),
 ) -> np.ndarray:
-    """(N, 3) surface points of the sphere seen at the pixel centres of ``intrinsics``.
+    """(N, 3) surface points of the sphere seen at the pixel centres of ``intrinsics`` (see :func:`cap_pixels`)."""
+    return cap_pixels(center_m, radius_m, intrinsics, visible_fraction=visible_fraction,
+                      max_incidence_deg=max_incidence_deg, occluded_side=occluded_side)[0]
+
+
+def cap_pixels(
+    center_m: np.ndarray,
+    radius_m: float,
+    intrinsics: CameraIntrinsics = D435_640x480,
+    *,
+    visible_fraction: float = 1.0,
+    max_incidence_deg: float = 80.0,
+    occluded_side: tuple[float, float] = (1.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) surface points and (N, 2) integer pixel (u, v) of the sphere's visible cap.
 
     Pixels are sampled on the full pixel grid (no image border: the apple may
     extend outside the image). ``visible_fraction`` keeps that share of the
@@ -140,10 +170,63 @@ def visible_cap_points(
         side = side / np.linalg.norm(side)
         s = uv @ side
         keep = np.argsort(s, kind="stable")[: int(round(visible_fraction * len(s)))]
-        p, d = p[keep], d[keep]
+        p, d, uv = p[keep], d[keep], uv[keep]
     n = (p - c) / radius_m
     cos_inc = -np.einsum("ij,ij->i", n, d) / np.linalg.norm(d, axis=1)
-    return p[cos_inc >= math.cos(math.radians(max_incidence_deg))]
+    seen = cos_inc >= math.cos(math.radians(max_incidence_deg))
+    return p[seen], uv[seen].astype(np.int64)
+
+
+def radius_sigma_correlated_m(
+    points_m: np.ndarray,
+    pixels: np.ndarray,
+    center_m: np.ndarray,
+    radius_m: float,
+    sigma_z_m: np.ndarray | float,
+    *,
+    correlation_length_px: float,
+) -> float:
+    """1-sigma radius (m) of the least-squares fit when the depth noise is correlated on the pixel grid.
+
+    Noise model: sigma_z per pixel times a unit-variance field with Gaussian
+    autocorrelation exp(-r^2 / (2 L^2)), r in pixels (white noise filtered with a
+    Gaussian of sigma L / sqrt(2), as ``applefit.synth`` renders it). With
+    ``correlation_length_px`` = 0 this is the independent-pixel Cramer-Rao bound.
+    """
+    pts = np.asarray(points_m, float).reshape(-1, 3)
+    if len(pts) < 4:
+        return math.inf
+    jac = depth_jacobian(pts, center_m, radius_m)
+    sig = np.broadcast_to(np.asarray(sigma_z_m, dtype=float), (len(jac),))
+    w = 1.0 / sig**2
+    try:
+        a_inv = np.linalg.inv((jac * w[:, None]).T @ jac)
+    except np.linalg.LinAlgError:
+        return math.inf
+    if correlation_length_px <= 0:
+        var = a_inv[3, 3]
+    else:
+        # B = G^T S G, S_ij = s_i s_j rho_ij, G = W J. With rho = (h * h) / sum(h^2) for a Gaussian
+        # kernel h of sigma L / sqrt(2): B_ab = sum_k (h * I_a)(k) (h * I_b)(k) / sum(h^2), where
+        # I_a is the image holding G_ia s_i at pixel i.
+        ks = correlation_length_px / math.sqrt(2.0)
+        half = int(math.ceil(4.0 * ks))
+        h = cv2.getGaussianKernel(2 * half + 1, ks).ravel()
+        uv = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
+        u0, v0 = uv.min(axis=0) - half
+        width, height = uv.max(axis=0) - uv.min(axis=0) + 2 * half + 1
+        g = jac * (w * sig)[:, None]
+        filtered = np.zeros((4, int(height), int(width)))
+        for k in range(4):
+            img = np.zeros((int(height), int(width)))
+            np.add.at(img, (uv[:, 1] - v0, uv[:, 0] - u0), g[:, k])
+            filtered[k] = cv2.sepFilter2D(img, cv2.CV_64F, h, h, borderType=cv2.BORDER_CONSTANT)
+        flat = filtered.reshape(4, -1)
+        b = flat @ flat.T / float(np.sum(h * h)) ** 2
+        var = (a_inv @ b @ a_inv)[3, 3]
+    if not math.isfinite(var) or var <= 0:
+        return math.inf
+    return math.sqrt(var)
 
 
 def correlation_pixels(correlation_length_px: float) -> float:
@@ -169,34 +252,44 @@ def radius_crb_m(
     The apple's centre is on the optical axis at ``range_m`` (distance camera to
     centre); its visible cap is sampled on the pixel grid of ``intrinsics`` (depth
     aligned to color, so the color resolution); each pixel has depth noise
-    ``noise.sigma_z_m(Z)`` along its ray; ``correlation_length_px`` scales the
-    effective number of points (:func:`correlation_pixels`). ``subpixel_samples``
-    (1, 4, 9, ...) averages the information over sub-pixel positions of the apple,
+    ``noise.sigma_z_m(Z)`` along its ray. With ``correlation_length_px`` L > 0
+    the noise is correlated (Gaussian autocorrelation of length L pixels), which
+    lowers the effective number of points (:func:`effective_points`), and the
+    result is the exact precision of the least-squares fit under that noise
+    (:func:`radius_sigma_correlated_m`). ``subpixel_samples``
+    (1, 4, 9, ...) averages the variance over sub-pixel positions of the apple,
     which smooths the pixel-grid steps of far, small caps. Returns inf when the cap
     has too few pixels to determine a sphere. Double it for the diameter.
     """
+    if correlation_length_px < 0:
+        raise InputError(f"correlation_length_px must be >= 0, got {correlation_length_px}")
     per_side = max(1, int(round(math.sqrt(subpixel_samples))))
     offsets = (np.arange(per_side) / per_side) if per_side > 1 else np.zeros(1)
-    k = correlation_pixels(correlation_length_px)
-    info = np.zeros((4, 4))
+    variances = []
     for du in offsets:
         for dv in offsets:
             # Shift the centre by (du, dv) pixels at its range.
             center = np.array([du * range_m / intrinsics.fx, dv * range_m / intrinsics.fy, float(range_m)])
-            pts = visible_cap_points(center, float(radius_m), intrinsics, visible_fraction=visible_fraction,
-                                     max_incidence_deg=max_incidence_deg)
-            if len(pts) < 4:
+            pts, uv = cap_pixels(center, float(radius_m), intrinsics, visible_fraction=visible_fraction,
+                                 max_incidence_deg=max_incidence_deg)
+            sigma = radius_sigma_correlated_m(pts, uv, center, float(radius_m), noise.sigma_z_m(pts[:, 2]),
+                                              correlation_length_px=correlation_length_px) if len(pts) >= 4 else math.inf
+            if not math.isfinite(sigma):
                 return math.inf
-            info += fisher_information(pts, center, float(radius_m), noise.sigma_z_m(pts[:, 2]),
-                                       pixels_per_independent_sample=k)
-    info /= per_side * per_side
-    try:
-        var = float(np.linalg.inv(info)[3, 3])
-    except np.linalg.LinAlgError:
-        return math.inf
-    if not math.isfinite(var) or var <= 0 or np.linalg.cond(info) > 1e14:
-        return math.inf
-    return math.sqrt(var)
+            variances.append(sigma * sigma)
+    return math.sqrt(float(np.mean(variances)))
+
+
+def effective_points(radius_m: float, range_m: float, *, correlation_length_px: float, **options: object) -> float:
+    """Effective number of independent points of the cap: N var_independent / var_correlated."""
+    center = np.array([0.0, 0.0, float(range_m)])
+    intrinsics = options.get("intrinsics", D435_640x480)
+    pts, _ = cap_pixels(center, float(radius_m), intrinsics,  # type: ignore[arg-type]
+                        visible_fraction=float(options.get("visible_fraction", 1.0)),  # type: ignore[arg-type]
+                        max_incidence_deg=float(options.get("max_incidence_deg", 80.0)))  # type: ignore[arg-type]
+    indep = radius_crb_m(radius_m, range_m, **options)  # type: ignore[arg-type]
+    corr = radius_crb_m(radius_m, range_m, correlation_length_px=correlation_length_px, **options)  # type: ignore[arg-type]
+    return float(len(pts) * (indep / corr) ** 2)
 
 
 def radius_crb_curve_m(

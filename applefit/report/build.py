@@ -14,6 +14,7 @@ from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
 from applefit.report import html as html_page
 from applefit.report import plots
 from applefit.report.metrics import METHODS
+from applefit.report.bounds import D435_CORRELATION_LENGTH_PX
 from applefit.report.summary import AGREEMENT_PAIRS, CrbModel, jsonable, summarize
 from applefit.report.truth import GroundTruth, apply_ground_truth, read_ground_truth_csv
 from applefit.results_csv import ApplesTable, read_apples_csv
@@ -158,7 +159,7 @@ def build_report(
     title: str = "applefit report: thesis circle method vs sphere fit",
     intrinsics: CameraIntrinsics | None = None,
     noise: DepthNoiseModel | None = None,
-    correlation_length_px: float = 0.0,
+    correlation_length_px: float = D435_CORRELATION_LENGTH_PX,
 ) -> ReportResult:
     """Write ``report.html`` (self-contained) and ``report.json`` (the same numbers) into ``out_dir``.
 
@@ -195,7 +196,7 @@ def build_comparison(
     title: str = "applefit comparison report",
     intrinsics: CameraIntrinsics | None = None,
     noise: DepthNoiseModel | None = None,
-    correlation_length_px: float = 0.0,
+    correlation_length_px: float = D435_CORRELATION_LENGTH_PX,
 ) -> ReportResult:
     """The same tables for several runs side by side: ``compare.html`` and ``compare.json`` in ``out_dir``.
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from applefit.camera import D435_640x480, D435_1280x720
 from applefit.errors import InputError
+from applefit.report.bounds import D435_CORRELATION_LENGTH_PX
 
 CAMERAS = {"640x480": D435_640x480, "1280x720": D435_1280x720}
 
@@ -33,9 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--title", default=None, help="page title")
     parser.add_argument("--camera", choices=sorted(CAMERAS), default="640x480",
                         help="color resolution of the D435 for the Cramer-Rao bound (default 640x480)")
-    parser.add_argument("--correlation-length-px", type=float, default=0.0, metavar="L",
-                        help="depth-noise correlation length in pixels for the Cramer-Rao bound "
-                             "(0 = independent pixels, the lowest bound)")
+    parser.add_argument("--correlation-length-px", type=float, default=D435_CORRELATION_LENGTH_PX, metavar="L",
+                        help="depth-noise correlation length in pixels for the precision limit (default "
+                             f"{D435_CORRELATION_LENGTH_PX:.2f}, applefit.synth's D435 model; 0 = independent pixels)")
 
 
 def run(args: argparse.Namespace) -> int:

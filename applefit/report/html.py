@@ -152,7 +152,7 @@ def _cards(runs: Runs) -> str:
     if h.get("mae_mm"):
         cards.append((f"{fmt(h['mae_mm']['recommended'])} mm", "diameter MAE, recommended"))
         cards.append((f"{fmt(h['mae_mm']['circle'])} mm", "diameter MAE, thesis circle"))
-        cards.append((f"{fmt(h['crb_rms_mm'], 'mm3')} mm", "Cramer-Rao bound (RMS, 1 sigma)"))
+        cards.append((f"{fmt(h['crb_rms_mm'], 'mm3')} mm", "precision limit (RMS, 1 sigma)"))
     else:
         cards.append((f"{fmt(h['circle_minus_sphere_bias_mm'])} mm", "circle - sphere, mean diameter"))
     return '<div class="cards">' + "".join(f"<div class='card'><b>{v}</b><span>{esc(t)}</span></div>"
@@ -223,20 +223,22 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
     if any_gt:
         parts.append("<h2>Accuracy against the ground truth</h2>")
         parts.append("<p>Diameter error = estimated diameter - true diameter (caliper: the largest diameter "
-                     "perpendicular to the axis). The Cramer-Rao column is the RMS over the bin's apples of the best "
-                     "1-sigma diameter precision any unbiased method can reach with this camera's depth noise and "
-                     "the cap of the apple that is visible (see the notes at the end).</p>")
+                     "perpendicular to the axis). The 'limit' column is the RMS over the bin's apples of the best "
+                     "1-sigma diameter precision a fit can reach with this camera's depth noise and the cap of the "
+                     "apple that is visible (Cramer-Rao bound; see the end of the page). An RMSE near it means the "
+                     "method is as good as the depth data allow; far above it, the method (or a bias) is the "
+                     "limit.</p>")
         parts.append("<h3>All apples with ground truth</h3>")
         parts.append(metric_table(runs, [("", m.key, lambda s, k=m.key: (s.get("accuracy") or {}).get("all", {}).get(k))
                                          for m in METHODS], ERROR_METRICS))
         parts.append("<h3>Per distance bin</h3>")
         parts.append(metric_table(runs, _bin_rows(runs, "distance_bins"),
-                                  (*ERROR_METRICS, ("crb", "Cramer-Rao (mm)", "mm3")), first_header="distance"))
+                                  (*ERROR_METRICS, ("crb", "limit (mm)", "mm3")), first_header="distance"))
         parts.append(img(figures.get("error_distance"), "error vs distance", ""))
         vrows = _bin_rows(runs, "visibility_bins")
         parts.append("<h3>Per visibility bin</h3>")
         if vrows:
-            parts.append(metric_table(runs, vrows, (*ERROR_METRICS, ("crb", "Cramer-Rao (mm)", "mm3")),
+            parts.append(metric_table(runs, vrows, (*ERROR_METRICS, ("crb", "limit (mm)", "mm3")),
                                       first_header="visible"))
             parts.append(img(figures.get("error_visibility"), "error vs visibility", ""))
         else:
@@ -313,16 +315,20 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
         "Each pixel of the apple's visible cap (sampled on the camera's pixel grid at that range) measures the depth "
         "along its viewing ray with the stereo noise σ<sub>z</sub> = z²·σ<sub>d</sub>/(f·B) "
         f"(σ<sub>d</sub> = {c['depth_noise']['sigma_disparity_px']} px, B = {1000 * c['depth_noise']['baseline_m']:.0f} mm, "
-        f"f = {c['depth_noise']['focal_px']:.0f} px); the bound is the (R, R) element of the inverse of the Fisher "
-        "information JᵀΣ⁻¹J of (c<sub>x</sub>, c<sub>y</sub>, c<sub>z</sub>, R). Camera "
+        f"f = {c['depth_noise']['focal_px']:.0f} px); for independent pixels the bound is the (R, R) element of the "
+        "inverse of the Fisher information JᵀΣ⁻¹J of (c<sub>x</sub>, c<sub>y</sub>, c<sub>z</sub>, R). Camera "
         f"{c['camera']['width']}x{c['camera']['height']}, f<sub>x</sub> = {c['camera']['fx']:.0f} px. "
         f"Pixels seen at more than {c['max_incidence_deg']:.0f}° incidence are left out (stereo depth there is "
-        "invalid or flying). Spatially correlated noise carries less information than independent pixels: the "
-        f"correlation length used is {c['correlation_length_px']:g} px, which divides the number of effective points "
-        "by max(1, 2πL²). With L = 0 the curve is the limit for independent pixel noise, so real cameras "
-        "(whose depth is smoothed over several pixels) sit above it. The curves use a "
+        "invalid or flying).</p><p>Stereo depth noise is spatially correlated (matching windows), so neighbouring "
+        "pixels share their error and the effective number of points is smaller than the pixel count. With a "
+        f"correlation length of {c['correlation_length_px']:.2f} px (Gaussian autocorrelation; the default is "
+        "applefit.synth's D435 model), the limit shown is the exact standard deviation of the least-squares sphere "
+        "fit under that correlated noise, (JᵀWJ)⁻¹JᵀWSWJ(JᵀWJ)⁻¹, the best that fits treating pixels as "
+        "independent can do. The grey curve is the bound if the pixel noise were independent. The curves use a "
         f"{200 * curve['radius_m']:.1f} cm apple ({esc(curve['radius_source'])}) on the optical axis, fully and 50 % "
-        "visible (the occluder covers one side).</p>")
+        "visible (the occluder covers one side); the per-bin values use each apple's true size, range and visible "
+        "fraction. Set the camera and the correlation length with <code>--camera</code> and "
+        "<code>--correlation-length-px</code>.</p>")
     parts.append("</body></html>")
     return "\n".join(parts)
 

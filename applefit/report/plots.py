@@ -84,18 +84,22 @@ def error_vs_distance(table: ApplesTable, summary: dict[str, Any]) -> str | None
             ax.plot(centers, rmse, color=m.color, label=f"{m.label} RMSE", **style)
     curve = summary["crb_curve"]
     r_cm = 200.0 * curve["radius_m"]
+    length = summary["crb_model"]["correlation_length_px"]
     ax.plot(curve["range_m"], curve["diameter_sigma_mm"], "--", color=CRB_COLOR,
-            label=f"Cramer-Rao bound, fully visible {r_cm:.1f} cm apple")
+            label=f"precision limit, fully visible {r_cm:.1f} cm apple")
     ax.plot(curve["range_m"], curve["diameter_sigma_mm_half_visible"], ":", color=CRB_COLOR,
-            label="Cramer-Rao bound, 50 % visible")
+            label="precision limit, 50 % visible")
+    if length > 0 and "diameter_sigma_mm_independent" in curve:
+        ax.plot(curve["range_m"], curve["diameter_sigma_mm_independent"], "-", color="#999999", lw=0.9,
+                label="Cramer-Rao bound if pixel noise were independent")
     crb_bins = np.array([b.get("crb_rms_mm", np.nan) for b in acc["distance_bins"]], float)
     if np.isfinite(crb_bins).any():
         ax.plot(centers, crb_bins, "s", color=CRB_COLOR, mfc="none", ms=8,
-                label="Cramer-Rao bound of the apples in the bin (RMS)")
+                label="precision limit of the apples in the bin (RMS)")
     ax.set_yscale("log")
     ax.set_xlabel("distance (m), bins " + ", ".join(f"{lo}-{hi}" for lo, hi in DISTANCE_BINS_M))
     ax.set_ylabel("diameter RMSE / 1-sigma bound (mm, log)")
-    ax.set_title("Accuracy per distance bin vs the physical limit")
+    ax.set_title(f"Accuracy per distance bin vs the physical limit (noise correlation {length:.1f} px)", fontsize=10)
     ax.legend(loc="best", fontsize=7.5)
     return _png(fig)
 
@@ -318,7 +322,7 @@ def consistency(table: ApplesTable, summary: dict[str, Any]) -> str | None:
         return None
     curve = summary["crb_curve"]
     ax.plot(curve["range_m"], curve["diameter_sigma_mm"], "--", color=CRB_COLOR,
-            label=f"Cramer-Rao bound (1 sigma), {200 * curve['radius_m']:.1f} cm apple")
+            label=f"precision limit (1 sigma), fully visible {200 * curve['radius_m']:.1f} cm apple")
     ax.set_yscale("log")
     ax.set_xlabel("apple's mean distance over its frames (m)")
     ax.set_ylabel("SD of the apple's diameter over frames (mm, log)")
@@ -372,7 +376,7 @@ def compare_distance_rmse(summaries: Sequence[tuple[str, dict[str, Any]]]) -> st
             ax.plot(centers, rmse, ls, marker="o", color=m.color, label=f"{label}: {m.label}")
         curve = s["crb_curve"]
         ax.plot(curve["range_m"], curve["diameter_sigma_mm"], ls, color=CRB_COLOR, lw=0.9,
-                label=f"{label}: Cramer-Rao bound")
+                label=f"{label}: precision limit")
     ax.set_yscale("log")
     ax.set_xlabel("distance (m)")
     ax.set_ylabel("diameter RMSE / 1-sigma bound (mm, log)")

@@ -10,7 +10,7 @@ import numpy as np
 
 from applefit.camera import D435_640x480, CameraIntrinsics
 from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
-from applefit.report.bounds import radius_crb_m
+from applefit.report.bounds import D435_CORRELATION_LENGTH_PX, radius_crb_m
 from applefit.report.metrics import (
     METHOD_BY_KEY,
     METHODS,
@@ -39,25 +39,27 @@ class CrbModel:
     """Cramer-Rao bound settings (camera, depth noise, noise correlation), with a cache per apple."""
 
     def __init__(self, *, intrinsics: CameraIntrinsics = D435_640x480, noise: DepthNoiseModel = D435_DEPTH_NOISE,
-                 correlation_length_px: float = 0.0, max_incidence_deg: float = 80.0) -> None:
+                 correlation_length_px: float = D435_CORRELATION_LENGTH_PX, max_incidence_deg: float = 80.0) -> None:
         self.intrinsics = intrinsics
         self.noise = noise
         self.correlation_length_px = float(correlation_length_px)
         self.max_incidence_deg = float(max_incidence_deg)
-        self._cache: dict[tuple[float, float, float, int], float] = {}
+        self._cache: dict[tuple[float, float, float, int, float], float] = {}
 
     def diameter_sigma_mm(self, radius_m: float, range_m: float, visible_fraction: float = 1.0, *,
-                          subpixel_samples: int = 1) -> float:
+                          subpixel_samples: int = 1, correlated: bool = True) -> float:
         """1-sigma bound of the diameter in mm (2 x the radius bound); NaN if inputs unknown."""
         if not (math.isfinite(radius_m) and math.isfinite(range_m) and radius_m > 0 and range_m > radius_m * 1.05):
             return float("nan")
         vis = 1.0 if not math.isfinite(visible_fraction) else min(max(visible_fraction, 0.05), 1.0)
         # Round so that thousands of rows need only a few hundred evaluations.
-        key = (round(radius_m * 2000) / 2000, round(range_m * 100) / 100, round(vis * 20) / 20, subpixel_samples)
+        length = self.correlation_length_px if correlated else 0.0
+        key = (round(radius_m * 2000) / 2000, round(range_m * 100) / 100, round(vis * 20) / 20, subpixel_samples,
+               length)
         if key not in self._cache:
             self._cache[key] = 2000.0 * radius_crb_m(
                 key[0], key[1], intrinsics=self.intrinsics, noise=self.noise, visible_fraction=key[2],
-                correlation_length_px=self.correlation_length_px, max_incidence_deg=self.max_incidence_deg,
+                correlation_length_px=length, max_incidence_deg=self.max_incidence_deg,
                 subpixel_samples=subpixel_samples)
         return self._cache[key]
 
@@ -152,6 +154,8 @@ def summarize(
         "diameter_sigma_mm": [crb.diameter_sigma_mm(r_ref, r, subpixel_samples=4) for r in CRB_RANGES_M],
         "diameter_sigma_mm_half_visible": [crb.diameter_sigma_mm(r_ref, r, 0.5, subpixel_samples=4)
                                            for r in CRB_RANGES_M],
+        "diameter_sigma_mm_independent": [crb.diameter_sigma_mm(r_ref, r, subpixel_samples=4, correlated=False)
+                                          for r in CRB_RANGES_M],
     }
 
     # Accuracy against ground truth.
