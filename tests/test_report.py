@@ -237,3 +237,36 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert "empty" in err and "Traceback" not in err
     assert (tmp_path / "bad" / "report.html").exists()
     assert main(["report"]) == 1
+
+
+def test_report_of_a_synthetic_run_through_the_real_pipeline(tmp_path: Path) -> None:
+    # Frames rendered by applefit.synth, measured by estimate_apples with the true masks, written with
+    # the results CSV writer: the report's numbers equal those computed here from the estimates and the truth.
+    synth = pytest.importorskip("applefit.synth")
+    from applefit import estimate_apples
+    from applefit.results_csv import estimate_row
+
+    circle, sphere, truth_r, dist = [], [], [], []
+    with ResultsCsvWriter(tmp_path / "apples.csv") as w:
+        for f, seed in enumerate(range(40, 44)):
+            fr = synth.render_frame(seed, shapes=("sphere", "ellipsoid"))
+            est = estimate_apples(fr.depth, fr.intrinsics, fr.masks, keypoints=fr.keypoints)
+            w.write_frame(estimate_row(a, apple_id=g.apple_id, timestamp_s=f * 0.1, frame=f, score=1.0, gt=g)
+                          for a, g in zip(est, fr.apples))
+            for a, g in zip(est, fr.apples):
+                circle.append(a.circle_radius)
+                sphere.append(a.sphere_radius)
+                truth_r.append(g.radius)
+                dist.append(float(np.linalg.norm(g.center)))
+    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "report")
+    s = result.summary
+    assert result.ok and s["has_ground_truth"] and s["input"]["rows"] == len(truth_r) > 0
+    for key, est_r in (("circle", circle), ("sphere", sphere)):
+        err = 2000.0 * (np.asarray(est_r) - np.asarray(truth_r))
+        err = err[np.isfinite(err)]
+        assert s["accuracy"]["all"][key]["n"] == err.size
+        assert s["accuracy"]["all"][key]["mae_mm"] == pytest.approx(np.abs(err).mean(), abs=1e-6)
+        assert s["accuracy"]["all"][key]["bias_mm"] == pytest.approx(err.mean(), abs=1e-6)
+    d = np.asarray(dist)
+    for b, (lo, hi) in zip(s["accuracy"]["distance_bins"], [(0.3, 0.6), (0.6, 1.0), (1.0, 1.5), (1.5, 2.0)]):
+        assert b["n_rows"] == int(((d >= lo) & (d < hi)).sum())

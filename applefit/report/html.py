@@ -118,6 +118,10 @@ def _bin_rows(runs: Runs, family: str) -> list[tuple[str, str, Callable[[dict[st
         return []
     rows = []
     for i, b in enumerate(ref["accuracy"][family]):
+        # A bin with no apple in any run is listed once below the table instead of as rows of dashes.
+        if all(not s.get("accuracy") or not s["accuracy"].get(family) or s["accuracy"][family][i]["n_rows"] == 0
+               for _, s in runs):
+            continue
         for m in METHODS:
             def get(s: dict[str, Any], i: int = i, k: str = m.key) -> Any:
                 acc = s.get("accuracy")
@@ -126,6 +130,16 @@ def _bin_rows(runs: Runs, family: str) -> list[tuple[str, str, Callable[[dict[st
                 return {**acc[family][i]["methods"][k], "crb": acc[family][i].get("crb_rms_mm")}
             rows.append((b["bin"], m.key, get))
     return rows
+
+
+def _empty_bins(runs: Runs, family: str) -> str:
+    ref = next((s for _, s in runs if s.get("accuracy") and s["accuracy"].get(family)), None)
+    if ref is None:
+        return ""
+    empty = [b["bin"] for i, b in enumerate(ref["accuracy"][family])
+             if all(not s.get("accuracy") or not s["accuracy"].get(family) or s["accuracy"][family][i]["n_rows"] == 0
+                    for _, s in runs)]
+    return f"<p class='muted'>No apples with ground truth in: {esc(', '.join(empty))}.</p>" if empty else ""
 
 
 def _img(uri: str | None, alt: str, missing: str) -> str:
@@ -234,12 +248,14 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
         parts.append("<h3>Per distance bin</h3>")
         parts.append(metric_table(runs, _bin_rows(runs, "distance_bins"),
                                   (*ERROR_METRICS, ("crb", "limit (mm)", "mm3")), first_header="distance"))
+        parts.append(_empty_bins(runs, "distance_bins"))
         parts.append(img(figures.get("error_distance"), "error vs distance", ""))
         vrows = _bin_rows(runs, "visibility_bins")
         parts.append("<h3>Per visibility bin</h3>")
         if vrows:
             parts.append(metric_table(runs, vrows, (*ERROR_METRICS, ("crb", "limit (mm)", "mm3")),
                                       first_header="visible"))
+            parts.append(_empty_bins(runs, "visibility_bins"))
             parts.append(img(figures.get("error_visibility"), "error vs visibility", ""))
         else:
             parts.append("<p class='muted'>The ground truth has no visible fraction.</p>")

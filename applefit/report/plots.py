@@ -86,7 +86,7 @@ def error_vs_distance(table: ApplesTable, summary: dict[str, Any]) -> str | None
     r_cm = 200.0 * curve["radius_m"]
     length = summary["crb_model"]["correlation_length_px"]
     ax.plot(curve["range_m"], curve["diameter_sigma_mm"], "--", color=CRB_COLOR,
-            label=f"precision limit, fully visible {r_cm:.1f} cm apple")
+            label=f"precision limit, fully visible {r_cm:.1f} cm apple, noise correlation {length:.1f} px")
     ax.plot(curve["range_m"], curve["diameter_sigma_mm_half_visible"], ":", color=CRB_COLOR,
             label="precision limit, 50 % visible")
     if length > 0 and "diameter_sigma_mm_independent" in curve:
@@ -99,7 +99,7 @@ def error_vs_distance(table: ApplesTable, summary: dict[str, Any]) -> str | None
     ax.set_yscale("log")
     ax.set_xlabel("distance (m), bins " + ", ".join(f"{lo}-{hi}" for lo, hi in DISTANCE_BINS_M))
     ax.set_ylabel("diameter RMSE / 1-sigma bound (mm, log)")
-    ax.set_title(f"Accuracy per distance bin vs the physical limit (noise correlation {length:.1f} px)", fontsize=10)
+    ax.set_title("Accuracy per distance bin vs the physical limit")
     ax.legend(loc="best", fontsize=7.5)
     return _png(fig)
 
@@ -291,6 +291,11 @@ def diameter_distributions(table: ApplesTable, summary: dict[str, Any]) -> str |
     if band:
         ax.axhspan(band[0] * 10, band[1] * 10, color="#f2d22e", alpha=0.18)
     ax.set_ylim(lo, hi)
+    finite_d = dist[np.isfinite(dist)]
+    if finite_d.size > 20:  # a few wild distances must not squash the plot
+        d_lo, d_hi = np.percentile(finite_d, [1, 99])
+        pad = 0.1 * (d_hi - d_lo) + 0.05
+        ax.set_xlim(max(d_lo - pad, 0.0), d_hi + pad)
     ax.set_xlabel("estimated distance to apple centre (m)")
     ax.set_ylabel("diameter (mm)")
     ax.set_title("Diameter vs distance")
