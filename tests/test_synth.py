@@ -204,3 +204,30 @@ def test_cli_writes_frames(tmp_path, capsys):
 def test_cli_bad_input(tmp_path, capsys):
     assert main(["synth", "--out", str(tmp_path), "--frames", "1", "--shapes", "cube"]) == 1
     assert "shapes" in capsys.readouterr().err
+
+
+def test_tree_row_views_keep_apple_ids_and_world_positions():
+    from applefit.synth import TreeRow, render_view
+
+    row = TreeRow(length_m=2.0, seed=4)
+    world = {int(i): c for i, c in zip(row.scene.apples.apple_id, row.scene.apples.center)}
+    seen = []
+    for x in (0.0, 0.15, 1.5):
+        pose = row.camera_pose(x)
+        f = render_view(row, pose, K, seed=int(x * 100))
+        assert f.apples, "the row should always show some apples"
+        np.testing.assert_array_equal(f.camera_pose, pose)
+        for a, m in zip(f.apples, f.masks):
+            # Camera-frame centre = world centre seen from the camera at x along the row.
+            np.testing.assert_allclose(a.center, world[a.apple_id] - [x, 0.0, 0.0], atol=1e-12)
+            assert m.any() and a.visible_fraction > 0
+        seen.append({a.apple_id for a in f.apples})
+    assert seen[0] & seen[1], "a small step keeps most apples in view"
+    assert seen[0] - seen[2] and seen[2] - seen[0], "apples leave and enter over a longer move"
+    # A rotated camera (looking along the row at an angle) is a valid pose too.
+    yaw = np.radians(20)
+    pose = row.camera_pose(1.0)
+    pose[:3, :3] = [[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]]
+    f = render_view(row, pose, K, seed=1)
+    for a in f.apples:
+        np.testing.assert_allclose(a.center, pose[:3, :3].T @ (world[a.apple_id] - pose[:3, 3]), atol=1e-12)

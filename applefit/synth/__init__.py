@@ -34,7 +34,8 @@ directions), each visible if it faces the camera and nothing is in front of it.
 
 from applefit.synth.frame import KEYPOINT_NAMES, AppleTruth, Frame, load_frame, save_frame
 from applefit.synth.generate import (
-    DIAMETER_RANGE_M, frame_from_scene, make_scene, random_leaves, random_scene, render_frame, render_scene,
+    DIAMETER_RANGE_M, TreeRow, frame_from_scene, make_scene, random_leaves, random_scene, render_frame, render_scene,
+    render_view,
 )
 from applefit.synth.scene import SHAPES, Scene
 from applefit.synth.sensor import DepthSensorModel
@@ -47,6 +48,7 @@ __all__ = [
     "DepthSensorModel",
     "Frame",
     "Scene",
+    "TreeRow",
     "frame_from_scene",
     "load_frame",
     "make_scene",
@@ -54,5 +56,6 @@ __all__ = [
     "random_scene",
     "render_frame",
     "render_scene",
+    "render_view",
     "save_frame",
 ]

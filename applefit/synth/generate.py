@@ -179,28 +179,34 @@ def random_lighting(rng: np.random.Generator, up: np.ndarray, toward_camera: np.
 
 # --------------------------------------------------------------------------- frames
 
-def _keypoints(scene: Scene, i: int, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """(3, 3) [u, v, visible] and (3, 3) surface points of apple ``i`` (stem, base_left, base_right)."""
+def _keypoints(scene: Scene, idx: np.ndarray, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3, 3) [u, v, visible] and (n, 3, 3) surface points of apples ``idx`` (stem, base_left, base_right)."""
     ap = scene.apples
-    c, a = ap.center[i], ap.axis[i]
-    u = np.cross(a, c / np.linalg.norm(c))
-    if np.linalg.norm(u) < 1e-6:  # axis along the viewing ray: any perpendicular will do
-        u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u = u / np.linalg.norm(u)
+    n = len(idx)
+    pts = np.zeros((n, 3, 3))
+    nrm = np.zeros((n, 3, 3))
     s45 = np.sqrt(0.5)
-    dirs = np.stack([a, -s45 * a + s45 * u, -s45 * a - s45 * u])
-    pts, nrm = surface_point(ap, i, dirs)
+    for j, i in enumerate(idx):
+        c, a = ap.center[i], ap.axis[i]
+        u = np.cross(a, c / np.linalg.norm(c))
+        if np.linalg.norm(u) < 1e-6:  # axis along the viewing ray: any perpendicular will do
+            u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u = u / np.linalg.norm(u)
+        dirs = np.stack([a, -s45 * a + s45 * u, -s45 * a - s45 * u])
+        pts[j], nrm[j] = surface_point(ap, int(i), dirs)
     uv = k.project(pts)
-    if uv[1, 0] > uv[2, 0]:  # base_left is the one further left in the image
-        pts[[1, 2]], nrm[[1, 2]], uv[[1, 2]] = pts[[2, 1]], nrm[[2, 1]], uv[[2, 1]]
-    in_img = (pts[:, 2] > NEAR_M) & (uv[:, 0] >= -0.5) & (uv[:, 0] < k.width - 0.5) & \
-             (uv[:, 1] >= -0.5) & (uv[:, 1] < k.height - 0.5)
-    facing = np.einsum("ij,ij->i", nrm, pts) < 0
-    front = first_hit_depth(scene, pts, skip_stem_of=np.array([i, -2, -2]))
+    swap = uv[:, 1, 0] > uv[:, 2, 0]  # base_left is the one further left in the image
+    for arr in (pts, nrm, uv):
+        arr[swap, 1], arr[swap, 2] = arr[swap, 2].copy(), arr[swap, 1].copy()
+    in_img = (pts[..., 2] > NEAR_M) & (uv[..., 0] >= -0.5) & (uv[..., 0] < k.width - 0.5) & \
+             (uv[..., 1] >= -0.5) & (uv[..., 1] < k.height - 0.5)
+    facing = np.einsum("nij,nij->ni", nrm, pts) < 0
+    skip = np.stack([np.asarray(idx), np.full(n, -2), np.full(n, -2)], axis=1)  # own stalk hides no stem
+    front = first_hit_depth(scene, pts.reshape(-1, 3), skip_stem_of=skip.reshape(-1)).reshape(n, 3)
     # Visible: nothing in front of the point by more than 1.5 mm (mesh/float tolerance).
-    unoccluded = front >= pts[:, 2] - 1.5e-3
+    unoccluded = front >= pts[..., 2] - 1.5e-3
     vis = (in_img & facing & unoccluded).astype(float)
-    return np.column_stack([uv, vis]), pts
+    return np.concatenate([uv, vis[..., None]], axis=2), pts
 
 
 def frame_from_scene(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator, *,
@@ -218,8 +224,8 @@ def frame_from_scene(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator
     keep = np.flatnonzero((vis_px >= max(min_visible_px, 0)) & (amodal_px > 0))
     apples = []
     ap = scene.apples
-    for i in keep:
-        kp, pts = _keypoints(scene, int(i), k)
+    kps, kpts = _keypoints(scene, keep, k)
+    for i, kp, pts in zip(keep, kps, kpts):
         apples.append(AppleTruth(
             apple_id=int(ap.apple_id[i]), center=ap.center[i].copy(), radius=float(ap.radius[i]),
             axis=ap.axis[i].copy(), shape=str(ap.shape[i]),
@@ -391,3 +397,140 @@ def render_scene(scene: Scene, *, intrinsics: CameraIntrinsics = D435_640x480, s
     """Render a camera-frame :class:`Scene` (e.g. from :func:`make_scene`) into a :class:`Frame`."""
     return frame_from_scene(scene, intrinsics, np.random.default_rng(seed), sensor=sensor, stamp_ns=stamp_ns,
                             seed=seed, min_visible_px=min_visible_px)
+
+
+# --------------------------------------------------------------------------- tree row (bags)
+
+class TreeRow:
+    """A row of apple trees fixed in a world frame, for a camera moving along it.
+
+    World frame = the optical frame of a camera at the start of the row looking at
+    it: x along the row, y down, z from the camera path to the row. The canopy's
+    front is at z = ``distance_m``, the ground at y = ``camera_height_m``; trees
+    stand every ``tree_spacing_m`` from x = -1 m to ``length_m`` + 1 m, so
+    ``render_view(row, pose, K, seed)`` with ``pose`` = identity rotation and
+    translation (x, 0, 0), 0 <= x <= length_m, always looks at trees. Apples carry
+    ``apple_id`` 0..N-1, stable across views.
+    """
+
+    def __init__(self, length_m: float = 10.0, seed: int = 0, *, distance_m: float = 0.9,
+                 camera_height_m: float = 1.4, tree_spacing_m: float = 0.9, apples_per_tree: tuple[int, int] = (14, 30),
+                 leaves_per_tree: int = 450, shapes: Sequence[str] = SHAPES) -> None:
+        if length_m <= 0 or distance_m <= 0.2 or tree_spacing_m <= 0.1:
+            raise InputError(f"TreeRow needs length_m > 0, distance_m > 0.2, tree_spacing_m > 0.1 "
+                             f"(got {length_m}, {distance_m}, {tree_spacing_m})")
+        self.length_m, self.seed, self.distance_m = float(length_m), int(seed), float(distance_m)
+        self.camera_height_m = float(camera_height_m)
+        rng = np.random.default_rng(seed)
+        down = np.array([0.0, 1.0, 0.0])
+        up = -down
+        ground_y = camera_height_m
+        top_y = ground_y - rng.uniform(2.8, 3.4)
+        z0 = distance_m
+        xs = np.arange(-1.0, length_m + 1.0 + 1e-9, tree_spacing_m)
+        apple_c, apple_r, caps, leaf_parts = [], [], [], []
+        for xt in xs + rng.normal(0, 0.05, len(xs)):
+            zt = z0 + rng.uniform(0.25, 0.35)
+            trunk_top = np.array([xt, top_y + 0.2, zt])
+            caps.append(Capsules(a=np.array([[xt, ground_y, zt]]), b=trunk_top[None], radius=np.array([rng.uniform(0.035, 0.06)]),
+                                 color=np.array([[0.30, 0.24, 0.18]]) * rng.uniform(0.8, 1.1), owner=np.array([-1])))
+            branch_pts = []
+            for yb in rng.uniform(top_y + 0.4, ground_y - 0.6, int(rng.integers(8, 14))):
+                d = np.array([rng.choice([-1.0, 1.0]) * rng.uniform(0.4, 1.0), rng.uniform(-0.3, 0.2), -rng.uniform(0.3, 1.0)])
+                br = _branch(rng, np.array([xt, yb, zt]), d, rng.uniform(0.3, 0.6), rng.uniform(0.01, 0.022), n_seg=5)
+                caps.append(br)
+                branch_pts.append(br.b)
+            pts = np.concatenate(branch_pts)
+            n_ap = int(rng.integers(*apples_per_tree))
+            for _ in range(n_ap):
+                r = rng.uniform(*DIAMETER_RANGE_M) / 2
+                for _try in range(8):
+                    p = pts[rng.integers(0, len(pts))] + down * (r + rng.uniform(0.015, 0.05)) + rng.normal(0, 0.03, 3)
+                    p[2] = np.clip(p[2], z0 - 0.05 + r, z0 + 0.4)
+                    if not apple_c or (np.linalg.norm(np.array(apple_c) - p, axis=1) >= np.array(apple_r) + r).all():
+                        apple_c.append(p)
+                        apple_r.append(r)
+                        break
+            # Leaves: around branch points, and through the canopy volume.
+            m_near = leaves_per_tree * 2 // 3
+            near = pts[rng.integers(0, len(pts), m_near)] + rng.normal(0, 1, (m_near, 3)) * [0.1, 0.1, 0.1]
+            m_far = leaves_per_tree - m_near
+            vol = np.column_stack([xt + rng.uniform(-0.6, 0.6, m_far), rng.uniform(top_y, ground_y - 0.5, m_far),
+                                   rng.uniform(z0 - 0.1, z0 + 0.45, m_far)])
+            leaf_parts.append(random_leaves(rng, np.concatenate([near, vol]), facing=np.array([0.0, 0.0, -1.0])))
+        centers = np.array(apple_c)
+        radii = np.array(apple_r)
+        apples = random_apples(rng, centers, radii, _random_axes(rng, len(radii), up), shapes)
+        leaves = concat_leaves(leaf_parts)
+        leaves.center = _push_out_of_apples(leaves.center, leaves.length * 0.35, apples)
+        caps.append(_stems(rng, apples))
+        e1, e2 = np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0])  # wall planes face the camera path
+        height = (-(ground_y - 0.3), -top_y)  # in e2 (up) coordinates
+        planes = [
+            Plane(origin=np.array([0.0, 0.0, z0 + 0.45]), e1=e1, e2=e2, kind="foliage", variant=int(rng.integers(0, 6)),
+                  texel_m=0.005, tint=rng.uniform(0.85, 1.15, 3), depth_amp_m=0.2, bounds=(-np.inf, np.inf, *height)),
+            Plane(origin=np.array([0.0, 0.0, z0 + 3.5]), e1=e1, e2=e2, kind="foliage", variant=int(rng.integers(0, 6)),
+                  texel_m=0.012, tint=rng.uniform(0.7, 1.0, 3), depth_amp_m=0.3, gaps=False,
+                  bounds=(-np.inf, np.inf, -(ground_y - 0.2), -(top_y + 0.3))),
+            Plane(origin=np.array([0.0, ground_y, 0.0]), e1=e1, e2=np.array([0.0, 0.0, 1.0]), kind="ground",
+                  variant=int(rng.integers(0, 6)), texel_m=0.006, tint=rng.uniform(0.85, 1.15, 3)),
+        ]
+        self.scene = Scene(apples, leaves, concat_capsules(caps), planes,
+                           random_lighting(rng, up, np.array([0.0, 0.0, -1.0])))
+
+    @property
+    def n_apples(self) -> int:
+        return len(self.scene.apples)
+
+    def camera_pose(self, x_m: float) -> np.ndarray:
+        """world_from_camera of the camera path: at (x_m, 0, 0), looking at the row (+z)."""
+        pose = np.eye(4)
+        pose[0, 3] = x_m
+        return pose
+
+
+def _cull(scene: Scene, k: CameraIntrinsics, far_m: float = 8.0) -> Scene:
+    """Keep only objects whose bounding spheres can touch the view (camera-frame scene)."""
+    def keep(c: np.ndarray, r: np.ndarray) -> np.ndarray:
+        z = c[:, 2]
+        zs = np.maximum(z, 1e-3)
+        mu = k.fx * r / zs + 2
+        mv = k.fy * r / zs + 2
+        u = k.fx * c[:, 0] / zs + k.cx
+        v = k.fy * c[:, 1] / zs + k.cy
+        inside = (u > -mu) & (u < k.width + mu) & (v > -mv) & (v < k.height + mv)
+        return (z + r > NEAR_M) & (z - r < far_m) & (inside | (z - r < NEAR_M))
+
+    ap, lv, cp = scene.apples, scene.leaves, scene.capsules
+    ka = np.flatnonzero(keep(ap.center, ap.semi.max(axis=1) * 1.2))
+    kl = np.flatnonzero(keep(lv.center, lv.length / 2))
+    mid = (cp.a + cp.b) / 2
+    kc = np.flatnonzero(keep(mid, np.linalg.norm(cp.b - cp.a, axis=1) / 2 + cp.radius))
+    caps = cp.take(kc)
+    # Stems point at their apple by index: renumber to the kept apples (-1 if that apple is gone).
+    remap = np.full(len(ap) + 1, -1)
+    remap[ka] = np.arange(len(ka))
+    caps.owner = np.where(caps.owner >= 0, remap[caps.owner], -1)
+    return Scene(ap.take(ka), lv.take(kl), caps, scene.planes, scene.lighting)
+
+
+def render_view(world: TreeRow | Scene, camera_pose: np.ndarray, intrinsics: CameraIntrinsics = D435_640x480,
+                seed: int = 0, *, stamp_ns: int = 0, sensor: DepthSensorModel | None = None) -> Frame:
+    """Render the world as seen by a camera at ``camera_pose`` (4x4 world_from_camera).
+
+    Apple centres and axes in the returned frame are in this view's camera frame;
+    ``apple_id`` is the world's. ``seed`` drives the sensor noise of this view.
+    """
+    pose = np.asarray(camera_pose, float)
+    if pose.shape != (4, 4) or not np.allclose(pose[3], [0, 0, 0, 1]):
+        raise InputError(f"camera_pose must be a 4x4 rigid transform, got shape {pose.shape}")
+    rot = pose[:3, :3]
+    if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6):
+        raise InputError("camera_pose rotation is not orthonormal")
+    scene = world.scene if isinstance(world, TreeRow) else world
+    cam_from_world = np.eye(4)
+    cam_from_world[:3, :3] = rot.T
+    cam_from_world[:3, 3] = -rot.T @ pose[:3, 3]
+    view = _cull(scene.transformed(cam_from_world), intrinsics)
+    return frame_from_scene(view, intrinsics, np.random.default_rng(seed), sensor=sensor, stamp_ns=stamp_ns,
+                            seed=seed, camera_pose=pose)

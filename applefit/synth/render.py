@@ -113,21 +113,34 @@ def _leaf_halfwidth(q: np.ndarray) -> np.ndarray:
     return 0.5 * np.sin(np.pi * qq**0.8) ** 0.75
 
 
-def _hit_leaves(dx, dy, inst, lv: Leaves):
-    """Plane-and-outline test of rays against leaves ``inst``: (t, s along midrib from base, w across)."""
-    n, e1 = lv.normal[inst], lv.midrib[inst]
-    c = lv.center[inst]
-    dn = dx * n[:, 0] + dy * n[:, 1] + n[:, 2]
+def _leaf_table(lv: Leaves) -> np.ndarray:
+    """Per-leaf constants (14, M) float32 for :func:`_hit_leaves`: normal, midrib, across, their dot
+    products with the centre, 1 / length and width."""
+    e2 = np.cross(lv.normal, lv.midrib)
+    c = lv.center
+    cols = [lv.normal, lv.midrib, e2]
+    dots = [np.einsum("ij,ij->i", c, v) for v in cols]
+    return np.vstack([lv.normal.T, lv.midrib.T, e2.T, np.array(dots), 1.0 / lv.length, lv.width]).astype(np.float32)
+
+
+def _hit_leaves(dx, dy, inst, table: np.ndarray):
+    """Plane-and-outline test of rays against leaves ``inst``.
+
+    Returns (hit index into the inputs, t, q along the midrib 0 base .. 1 tip, w / width, d.n).
+    """
+    g = np.take(table, inst, axis=1)
+    dn = dx * g[0] + dy * g[1] + g[2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.einsum("ij,ij->i", c, n) / dn
-    e2 = np.cross(n, e1)
-    px, py, pz = t * dx - c[:, 0], t * dy - c[:, 1], t - c[:, 2]
-    s = px * e1[:, 0] + py * e1[:, 1] + pz * e1[:, 2]
-    w = px * e2[:, 0] + py * e2[:, 1] + pz * e2[:, 2]
-    length, width = lv.length[inst], lv.width[inst]
-    q = s / length + 0.5
-    inside = (q > 0.0) & (q < 1.0) & (np.abs(w) <= width * _leaf_halfwidth(q)) & (t > NEAR_M)
-    return np.where(inside, t, np.inf), q, w / width, dn
+        t = g[9] / dn
+    q = t * (dx * g[3] + dy * g[4] + g[5]) - g[10]
+    q *= g[12]
+    q += np.float32(0.5)
+    wr = t * (dx * g[6] + dy * g[7] + g[8]) - g[11]
+    wr /= g[13]
+    cand = np.flatnonzero((q > 0) & (q < 1) & (np.abs(wr) < 0.5) & (t > NEAR_M))
+    inside = np.abs(wr[cand]) <= _leaf_halfwidth(q[cand])
+    idx = cand[inside]
+    return idx, t[idx].astype(np.float64), q[idx], wr[idx], dn[idx]
 
 
 def _hit_capsules(dx, dy, inst, cp: Capsules):
@@ -157,20 +170,34 @@ def _hit_capsules(dx, dy, inst, cp: Capsules):
     return np.where(t > NEAR_M, t, np.inf)
 
 
-def _hit_plane(dx, dy, pl: Plane):
-    """Full-frame plane test: (t, s, t2) with s, t2 the in-plane coordinates (m)."""
+def _plane_maps(pl: Plane, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Full-frame plane hit: depth (HW,) float64 (inf = miss or out of bounds) and the (3, 3)
+    homography from pixel (u, v, 1) to texel coordinates, for cv2.warpPerspective.
+
+    With d = K^-1 (u, v, 1): t = (o.n) / (d.n) and the in-plane coordinate
+    s = t (d.e1) - o.e1 = [(o.n) (d.e1) - (o.e1) (d.n)] / (d.n), a ratio of linear maps.
+    """
     n = np.cross(pl.e1, pl.e2)
-    dn = dx * n[0] + dy * n[1] + n[2]
+    on = float(pl.origin @ n)
+    kinv = np.linalg.inv(k.matrix)
+    den_row = n @ kinv
+    r1 = (on * pl.e1 - float(pl.origin @ pl.e1) * n) @ kinv
+    r2 = (on * pl.e2 - float(pl.origin @ pl.e2) * n) @ kinv
+    u = np.arange(k.width, dtype=np.float64)[None, :]
+    v = np.arange(k.height, dtype=np.float64)[:, None]
+    den = den_row[0] * u + den_row[1] * v + den_row[2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = float(pl.origin @ n) / dn
-    t = np.where(np.isfinite(t) & (t > NEAR_M), t, np.inf)
-    tt = np.where(np.isfinite(t), t, 0.0)
-    px, py, pz = tt * dx - pl.origin[0], tt * dy - pl.origin[1], tt - pl.origin[2]
-    s = px * pl.e1[0] + py * pl.e1[1] + pz * pl.e1[2]
-    s2 = px * pl.e2[0] + py * pl.e2[1] + pz * pl.e2[2]
-    s0, s1, t0, t1 = pl.bounds
-    t = np.where((s >= s0) & (s <= s1) & (s2 >= t0) & (s2 <= t1), t, np.inf)
-    return t, s, s2
+        t = on / den
+        ok = t > NEAR_M  # also False for NaN; inf (parallel rays) is a miss anyway
+        s0, s1, t0, t1 = pl.bounds
+        if np.isfinite([s0, s1]).any():
+            sc = (r1[0] * u + r1[1] * v + r1[2]) / den
+            ok &= (sc >= s0) & (sc <= s1)
+        if np.isfinite([t0, t1]).any():
+            tc = (r2[0] * u + r2[1] * v + r2[2]) / den
+            ok &= (tc >= t0) & (tc <= t1)
+    t = np.where(ok, t, np.inf).ravel()
+    return t, np.stack([r1 / pl.texel_m, r2 / pl.texel_m, den_row])
 
 
 # --------------------------------------------------------------------------- scene queries
@@ -221,8 +248,8 @@ def first_hit_depth(scene: Scene, points: np.ndarray, *, skip_stem_of: np.ndarra
     lv, cp = scene.leaves, scene.capsules
     if len(lv):
         rj, li = np.divmod(np.arange(k * len(lv)), len(lv))
-        t = _hit_leaves(dx[rj], dy[rj], li, lv)[0]
-        np.minimum.at(best, rj, t)
+        idx, t = _hit_leaves(dx[rj].astype(np.float32), dy[rj].astype(np.float32), li, _leaf_table(lv))[:2]
+        np.minimum.at(best, rj[idx], t)
     if len(cp):
         rj, ci = np.divmod(np.arange(k * len(cp)), len(cp))
         t = _hit_capsules(dx[rj], dy[rj], ci, cp)
@@ -277,21 +304,26 @@ def _shade(scene: Scene, k: CameraIntrinsics, albedo: np.ndarray, normal: np.nda
            transl: np.ndarray, sky: np.ndarray, dapple: np.ndarray) -> np.ndarray:
     """Lambert + ambient (sky/ground hemisphere) + Blinn specular, linear RGB (HW, 3) float32."""
     li = scene.lighting
-    lin_albedo = albedo * albedo  # sRGB ~ gamma 2
-    ndl = normal @ li.sun_dir
-    diffuse = np.maximum(ndl, 0.0) + transl * np.maximum(-ndl, 0.0)
-    hemi = 0.5 + 0.5 * (normal @ li.up)
-    ambient = li.sky * hemi + li.ground_bounce * (1.0 - hemi)
-    view = -_pixel_dirs(k)
-    half = li.sun_dir[None, :] + view
-    half /= np.linalg.norm(half, axis=1, keepdims=True)
-    nh = np.maximum(np.einsum("ij,ij->i", normal, half), 0.0)
-    specular = spec * nh**40 * (ndl > 0)
-    sun = li.sun * dapple
-    out = lin_albedo * (ambient + sun * diffuse)[:, None] + (sun * specular)[:, None]
-    sky_lin = (li.sky_rgb * li.sky_rgb) * 0.75
-    out[sky] = sky_lin
-    return out.astype(np.float32)
+    f32 = np.float32
+    ndl = normal @ li.sun_dir.astype(f32)
+    diffuse = np.maximum(ndl, 0.0)
+    diffuse += transl * np.maximum(-ndl, 0.0)
+    light = normal @ (0.5 * (li.sky - li.ground_bounce) * li.up).astype(f32)
+    light += f32(0.5 * (li.sky + li.ground_bounce))  # hemisphere ambient
+    sun = dapple * f32(li.sun)
+    light += sun * diffuse
+    out = albedo * albedo  # sRGB ~ gamma 2 -> linear
+    out *= light[:, None]
+    shiny = np.flatnonzero((spec > 0) & (ndl > 0))
+    if len(shiny):
+        # Blinn: n.h with h = (l + v) / |l + v|, v = -ray direction.
+        d = _pixel_dirs(k)[shiny]
+        lv = -(d @ li.sun_dir)
+        ndv = -np.einsum("ij,ij->i", normal[shiny], d)
+        nh = np.maximum((ndl[shiny] + ndv) / np.sqrt(np.maximum(2.0 + 2.0 * lv, 1e-9)), 0.0)
+        out[shiny] += ((sun[shiny] * spec[shiny]) * nh**40)[:, None]
+    out[sky] = (li.sky_rgb * li.sky_rgb * 0.75).astype(f32)
+    return out
 
 
 _DIRS_CACHE: dict[CameraIntrinsics, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -323,25 +355,25 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
     h, w = k.shape
     npx = h * w
     dxf, dyf, dirs = _pixel_grid(k)
+    dx32, dy32 = dxf.astype(np.float32), dyf.astype(np.float32)
     zbuf = np.full(npx, np.inf)
     ap, lv, cp = scene.apples, scene.leaves, scene.capsules
     n_ap = len(ap)
 
-    # Background planes: full frame.
+    # Background planes: full frame; textures (albedo + relief/gap) through their homographies.
     plane_hits = []
     for pl in scene.planes:
-        t, s, s2 = _hit_plane(dxf, dyf, pl)
+        t, hom = _plane_maps(pl, k)
+        albedo_tile, relief_tile = textures.plane_tile(pl.kind, pl.variant)
+        albedo_tile = cv2.multiply(albedo_tile, tuple(float(x) for x in pl.tint) + (0.0,))
+        warp = dict(dsize=(w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_WRAP)
+        tex = cv2.warpPerspective(albedo_tile, hom, **warp).reshape(-1, 3)
         if pl.kind == "foliage":
-            _, height, gap = textures.foliage_texture(pl.variant)
-            ts, tt = s / pl.texel_m, s2 / pl.texel_m
-            hit = np.isfinite(t)
-            hs = textures.sample_tile(height, ts[hit], tt[hit])
-            gs = textures.sample_tile(gap, ts[hit], tt[hit])
-            th = t[hit] - pl.depth_amp_m * hs
+            relief = cv2.warpPerspective(relief_tile, hom, **warp).ravel()
+            t = t - pl.depth_amp_m * np.maximum(relief, 0.0)
             if pl.gaps:
-                th[gs] = np.inf
-            t[hit] = th
-        plane_hits.append((t, s, s2))
+                t[relief < 0] = np.inf
+        plane_hits.append((t, tex))
         zbuf = np.minimum(zbuf, t)
 
     # Apples: one at a time (few), over their unclipped boxes for the in-image fraction.
@@ -369,9 +401,9 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
         half = np.stack([lv.midrib * lv.length[:, None] / 2, e2 * lv.width[:, None] / 2], axis=1)
         corners = lv.center[:, None, :] + np.einsum("cj,ljk->lck", np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float), half)
         li, x, y = _fragments(_bbox(corners, k))
-        t, q, wr, dn = _hit_leaves(dxf[y * w + x], dyf[y * w + x], li, lv)
-        hit = np.isfinite(t)
-        leaf = (y[hit] * w + x[hit], t[hit], li[hit], q[hit], wr[hit], dn[hit])
+        pix = y * w + x
+        idx, t, q, wr, dn = _hit_leaves(dx32[pix], dy32[pix], li, _leaf_table(lv))
+        leaf = (pix[idx], t, li[idx], q, wr, dn)
         np.minimum.at(zbuf, leaf[0], leaf[1])
     if len(cp):
         ends = np.concatenate([_box_corners(cp.a, cp.radius), _box_corners(cp.b, cp.radius)], axis=1)
@@ -384,23 +416,29 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
     # Resolve and shade the winners.
     cat = np.zeros(npx, np.int8)
     inst = np.full(npx, -1, np.int32)
-    albedo = np.zeros((npx, 3))
-    normal = np.zeros((npx, 3))
+    albedo = np.zeros((npx, 3), np.float32)
+    normal = np.zeros((npx, 3), np.float32)
     normal[:, 2] = -1.0
-    spec = np.zeros(npx)
-    transl = np.zeros(npx)
-    for j, (pl, (t, s, s2)) in enumerate(zip(scene.planes, plane_hits)):
-        win = np.isfinite(t) & (t == zbuf)
-        cat[win], inst[win] = _CAT_PLANE, j
-        ts, tt = s[win] / pl.texel_m, s2[win] / pl.texel_m
-        if pl.kind == "foliage":
-            alb = textures.sample_tile(textures.foliage_texture(pl.variant)[0], ts, tt)
-            transl[win] = 0.3
-        else:
-            alb = textures.sample_tile(textures.ground_texture(pl.variant), ts, tt)
-        albedo[win] = alb * pl.tint
+    spec = np.zeros(npx, np.float32)
+    transl = np.zeros(npx, np.float32)
+    for j, (pl, (t, tex)) in enumerate(zip(scene.planes, plane_hits)):
         nrm = np.cross(pl.e1, pl.e2)
-        normal[win] = nrm if nrm[2] < 0 else -nrm
+        nrm = (nrm if nrm[2] < 0 else -nrm).astype(np.float32)
+        tex3 = tex
+        tr = np.float32(0.3 if pl.kind == "foliage" else 0.0)
+        if j == 0:
+            # The first plane fills the buffers wholesale (cheaper than masking); pixels it does not
+            # win are overwritten below by the winner, or marked sky in _shade.
+            cat[t == zbuf] = _CAT_PLANE
+            inst[:] = 0
+            albedo, normal[:] = tex3, nrm
+            transl[:] = tr
+            continue
+        win = np.flatnonzero(t == zbuf)
+        cat[win], inst[win] = _CAT_PLANE, j
+        albedo[win] = tex3[win]
+        normal[win] = nrm
+        transl[win] = tr
 
     amodal = np.zeros((n_ap, npx), bool)
     visible = np.zeros((n_ap, npx), bool)
@@ -457,12 +495,13 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
         spec[pix] = 0.03
 
     sky = ~np.isfinite(zbuf)
-    dapple = np.ones(npx)
+    dapple = np.ones(npx, np.float32)
     if scene.lighting.dapple > 0:
+        # Canopy light and shadow: a smooth random pattern, computed at 1/16 resolution.
         g = rng.standard_normal((max(h // 16, 2), max(w // 16, 2))).astype(np.float32)
-        g = cv2.resize(cv2.GaussianBlur(g, (0, 0), 1.2), (w, h), interpolation=cv2.INTER_CUBIC)
+        g = cv2.GaussianBlur(g, (0, 0), 1.2)
         g = 1.0 / (1.0 + np.exp(-4.0 * g / (g.std() + 1e-6)))
-        dapple = 1.0 - scene.lighting.dapple * g.ravel()
+        dapple = cv2.resize(1.0 - scene.lighting.dapple * g, (w, h), interpolation=cv2.INTER_LINEAR).ravel()
     rgb_lin = _shade(scene, k, albedo, normal, spec, transl, sky, dapple)
     return Render(
         rgb_linear=rgb_lin.reshape(h, w, 3),
@@ -476,14 +515,35 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
     )
 
 
+_NOISE_BANK: list[np.ndarray] = []
+
+
+def _noise_bank() -> np.ndarray:
+    """A fixed bank of standard normal float32 samples; image noise is a random slice of it (fast)."""
+    if not _NOISE_BANK:
+        _NOISE_BANK.append(np.random.default_rng(12345).standard_normal(3 * 2**20, dtype=np.float32))
+    return _NOISE_BANK[0]
+
+
 def camera_response(rgb_linear: np.ndarray, scene: Scene, rng: np.random.Generator) -> np.ndarray:
     """Exposure, white balance, gamma, optical blur and read/shot noise -> uint8 RGB."""
     li = scene.lighting
     x = rgb_linear * (li.exposure * li.white_balance).astype(np.float32)
-    x = np.sqrt(np.clip(x, 0.0, 1.0)) * 255.0
+    np.clip(x, 0.0, 1.0, out=x)
+    np.sqrt(x, out=x)
+    x *= np.float32(255.0)
     if li.blur_px > 0:
         x = cv2.GaussianBlur(x, (0, 0), li.blur_px)
     if li.noise_dn > 0:
-        noise = rng.standard_normal(x.shape, dtype=np.float32)
-        x = x + noise * (li.noise_dn * (0.5 + np.sqrt(x / 255.0)))
-    return np.clip(x + 0.5, 0, 255).astype(np.uint8)
+        bank = _noise_bank()
+        n = x.size
+        if n <= bank.size // 2:
+            off = int(rng.integers(0, bank.size - n))
+            noise = bank[off:off + n].reshape(x.shape)
+        else:
+            noise = rng.standard_normal(x.shape, dtype=np.float32)
+        # Read noise plus a shot-noise-like part growing with brightness.
+        x += noise * (np.float32(li.noise_dn * 0.5) + x * np.float32(li.noise_dn * 0.5 / 255.0))
+    x += np.float32(0.5)
+    np.clip(x, 0, 255, out=x)
+    return x.astype(np.uint8)

@@ -112,3 +112,19 @@ def sample_tile(tile: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     i = np.floor(t).astype(np.int64) % n
     j = np.floor(s).astype(np.int64) % tile.shape[1]
     return tile[i, j]
+
+
+def tile_index(s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Flat texel index into a wrapping TILE x TILE tile at texel coordinates (s, t)."""
+    return (np.floor(t).astype(np.int64) % TILE) * TILE + np.floor(s).astype(np.int64) % TILE
+
+
+@lru_cache(maxsize=2 * N_VARIANTS)
+def plane_tile(kind: str, variant: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tiles for background planes: sRGB albedo (T, T, 3) float32 and relief (T, T) float32 (0-1; -1 = gap)."""
+    if kind == "foliage":
+        albedo, height, gap = foliage_texture(variant)
+        relief = np.where(gap, -1.0, height).astype(np.float32)
+    else:
+        albedo, relief = ground_texture(variant), np.zeros((TILE, TILE), np.float32)
+    return np.ascontiguousarray(albedo, dtype=np.float32), relief
