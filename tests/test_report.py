@@ -270,3 +270,26 @@ def test_report_of_a_synthetic_run_through_the_real_pipeline(tmp_path: Path) -> 
     d = np.asarray(dist)
     for b, (lo, hi) in zip(s["accuracy"]["distance_bins"], [(0.3, 0.6), (0.6, 1.0), (1.0, 1.5), (1.5, 2.0)]):
         assert b["n_rows"] == int(((d >= lo) & (d < hi)).sum())
+
+
+def test_report_from_results_mcap_with_truth_from_the_input_bag(tmp_path: Path) -> None:
+    # applefit run on a synthetic bag, then the report from its results.mcap with the ground truth
+    # taken from the input bag: the numbers equal those of the apples.csv the same run wrote.
+    from applefit.bag import write_synthetic_bag
+
+    bag = tmp_path / "row.mcap"
+    write_synthetic_bag(bag, frames=6, fps=15, seed=5)
+    assert main(["run", str(bag), "--out", str(tmp_path / "run"), "--masks", "gt", "--quiet", "--no-images"]) == 0
+    from_csv = build_report(tmp_path / "run" / "apples.csv", out_dir=tmp_path / "r_csv").summary
+    result = build_report(tmp_path / "run" / "results.mcap", out_dir=tmp_path / "r_mcap", ground_truth=bag)
+    s = result.summary
+    assert result.ok and s["input"]["rows"] == from_csv["input"]["rows"] > 0
+    assert s["ground_truth"]["n_matched_rows"] == s["input"]["rows"]  # every apple matched to its truth
+    for key in ("circle", "sphere", "recommended"):
+        assert s["accuracy"]["all"][key]["mae_mm"] == pytest.approx(from_csv["accuracy"]["all"][key]["mae_mm"],
+                                                                    rel=1e-6)
+    assert s["overview"]["circle_pc"]["n"] == 0  # not carried by AppleArray: said so
+    assert any("Perspective-correct circle" in n for n in s["notes"])
+    # The input bag is not a results bag: a clear problem, and a page saying so.
+    bad = build_report(bag, out_dir=tmp_path / "r_bad")
+    assert not bad.ok and "no applefit_msgs/msg/AppleArray" in bad.problems[0]

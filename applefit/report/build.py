@@ -85,7 +85,7 @@ def load_run(run: RunInput) -> ApplesTable:
     path = Path(run)
     if path.is_dir() and not (path / "apples.csv").exists() and (path / "results.mcap").exists():
         path = path / "results.mcap"
-    if path.suffix.lower() in (".mcap", ".db3") or (path.is_dir() and (path / "metadata.yaml").exists()):
+    if _is_bag(path):
         from applefit.report.mcap import read_results_bag
 
         return read_results_bag(path)
@@ -103,16 +103,24 @@ def _read(run: RunInput, problems: list[str]) -> tuple[ApplesTable, str]:
         return _empty_table(None), source
 
 
+def _is_bag(path: Path) -> bool:
+    return path.suffix.lower() in (".mcap", ".db3") or (path.is_dir() and (path / "metadata.yaml").exists())
+
+
 def _with_truth(table: ApplesTable, ground_truth: str | Path | GroundTruth | None, key: str,
                 problems: list[str]) -> tuple[ApplesTable, dict[str, Any] | None]:
     if ground_truth is None:
         return table, None
     try:
+        if not isinstance(ground_truth, GroundTruth) and _is_bag(Path(ground_truth)):
+            from applefit.report.mcap import attach_truth_frames, read_truth_bag
+
+            return attach_truth_frames(table, read_truth_bag(ground_truth), source=str(ground_truth))
         truth = ground_truth if isinstance(ground_truth, GroundTruth) else read_ground_truth_csv(ground_truth)
     except AppleFitError as exc:
         problems.append(f"The ground truth could not be read: {exc}")
         return table, {"source": str(ground_truth), "error": str(exc), "n_matched_rows": 0,
-                       "truth_ids": "unreadable", "key": key}
+                       "no_match_note": "The report is shown without ground truth."}
     return apply_ground_truth(table, truth, key=key)
 
 
@@ -167,7 +175,9 @@ def build_report(
     accuracy --csv``), a run directory, a ``results.mcap``, or an
     :class:`ApplesTable`. ``ground_truth``: optional CSV of reference sizes per
     apple ID (matched on ``ground_truth_key``: ``ID`` = track ID, ``gt_id`` =
-    truth ID); ``gt_*`` columns already in the run are used otherwise.
+    truth ID), or the synthetic bag the run was made from (its ground-truth
+    topic, matched per frame by nearest centre); ``gt_*`` columns already in the
+    run are used otherwise.
     ``intrinsics``/``noise``/``correlation_length_px`` set the Cramer-Rao bound.
 
     Unreadable inputs do not raise: the page and ``ReportResult.problems`` say

@@ -23,8 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="label of each --compare run, in order (default A, B, ...)")
     parser.add_argument("--out", type=Path, default=None,
                         help="output directory (default: report/ beside the (first) run)")
-    parser.add_argument("--ground-truth", type=Path, default=None, metavar="CSV",
-                        help="reference sizes per apple: columns ID and diameter_mm/diameter_cm/radius_m/...")
+    parser.add_argument("--ground-truth", type=Path, default=None, metavar="CSV_OR_BAG",
+                        help="reference sizes per apple (CSV: columns ID and diameter_mm/diameter_cm/radius_m/...), "
+                             "or the synthetic bag the run was made from (its ground-truth topic)")
     parser.add_argument("--gt-key", choices=("ID", "gt_id"), default="ID",
                         help="run column the ground-truth IDs refer to (default: ID, the tracked apple ID)")
     band = parser.add_mutually_exclusive_group()

@@ -162,7 +162,9 @@ def summarize(
     has_gt = table.has_ground_truth
     summary["has_ground_truth"] = has_gt
     summary["ground_truth"] = truth_info or ({"source": "gt_* columns of the input"} if has_gt else None)
-    if truth_info is not None and truth_info.get("n_matched_rows", 0) == 0:
+    if truth_info is not None and truth_info.get("n_matched_rows", 0) == 0 and truth_info.get("no_match_note"):
+        notes.append(truth_info["no_match_note"])
+    elif truth_info is not None and truth_info.get("n_matched_rows", 0) == 0:
         notes.append(
             f"Ground truth {truth_info.get('source')} matched no apple: its IDs ({truth_info.get('truth_ids')}) "
             f"do not occur in the run's {truth_info.get('key')} column ({truth_info.get('run_ids') or 'none'}). "
