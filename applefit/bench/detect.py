@@ -1,0 +1,164 @@
+"""``applefit bench detect``: detection speed on this CPU with onnxruntime (and recall on synthetic frames).
+
+Times, in ms per 640x480 frame (median over ``--repeat`` runs after a warm-up):
+
+* each model's network alone (``session.run``) for every model file given (the bundled
+  320 px models by default; pass e.g. ``--seg runs/export/apple_seg_640.onnx`` for 640 px);
+* preprocessing (letterbox + tensor) and post-processing alone (NMS, masks, keypoints,
+  matching), on typical frames and on a frame with >= 20 apples in view;
+* the full detection (``Pipeline.detect``: both models, decoding, matching) and, for
+  reference, the whole ``Pipeline.process`` with the geometry.
+
+``--recall N`` also reports box/mask recall of the segmentation model on N held-out
+synthetic frames (apples >= 30 % visible).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, DetectConfig, Pipeline, YoloModel
+from applefit.detect.match import match_pose_to_masks
+
+#: Seeds of the benchmark frames (held out: training uses 0-99999, validation 100000+, test 200000+).
+BENCH_SEED = 400_000
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seg", type=Path, action="append", default=None,
+                        help="segmentation ONNX model(s) to time (repeatable; default: bundled)")
+    parser.add_argument("--pose", type=Path, action="append", default=None,
+                        help="pose ONNX model(s) to time (repeatable; default: bundled)")
+    parser.add_argument("--imgsz", type=int, action="append", default=None,
+                        help="input size(s) for dynamic-shape models (default 640 and 320)")
+    parser.add_argument("--frames", type=int, default=4, help="synthetic frames to cycle through (default 4)")
+    parser.add_argument("--repeat", type=int, default=20, help="timed runs per measurement (default 20)")
+    parser.add_argument("--threads", type=int, default=0, help="onnxruntime intra-op threads (0 = all cores)")
+    parser.add_argument("--recall", type=int, default=0, help="also measure recall on N synthetic frames")
+    parser.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
+
+
+def _median_ms(fn: Any, repeat: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(times))
+
+
+def _frames(n: int) -> list[Any]:
+    from applefit.synth import render_frame
+
+    return [render_frame(BENCH_SEED + i) for i in range(n)]
+
+
+def _crowded_frame(seg: YoloModel, min_apples: int = 20) -> tuple[Any, int]:
+    """A synthetic 640x480 frame in which the model finds the most apples (first with >= min_apples)."""
+    from applefit.synth import render_frame
+
+    best, best_n = None, -1
+    for i in range(12):
+        f = render_frame(BENCH_SEED + 1000 + i, n_clusters=7, distance_range_m=(0.8, 1.6), leaf_density=0.4)
+        n = len(seg.predict(f.rgb))
+        if n > best_n:
+            best, best_n = f, n
+        if n >= min_apples:
+            break
+    return best, best_n
+
+
+def run(args: argparse.Namespace) -> int:
+    seg_paths = args.seg or [BUNDLED_SEG]
+    pose_paths = args.pose or [BUNDLED_POSE]
+    sizes = args.imgsz or [640, 320]
+    frames = _frames(max(1, args.frames))
+    out: dict[str, Any] = {"cpu": platform.processor() or platform.machine(), "threads": args.threads,
+                           "repeat": args.repeat, "models": [], "postprocess": {}, "pipeline": {}}
+    print(f"applefit bench detect: onnxruntime on {out['cpu']}, threads={args.threads or 'all'}, "
+          f"median of {args.repeat} runs, 640x480 frames\n")
+
+    print(f"{'model':42s} {'task':8s} {'input':>9s} {'network ms':>11s} {'preproc ms':>11s} {'decode ms':>10s}")
+    for task, paths in (("segment", seg_paths), ("pose", pose_paths)):
+        for path in paths:
+            probe = YoloModel(path, task=task, threads=args.threads)
+            for size in (sizes if probe.info.dynamic else [None]):
+                m = probe if size is None else YoloModel(path, task=task, imgsz=size, threads=args.threads)
+                rgb = frames[0].rgb
+                lb = m.letterbox(rgb.shape[:2])
+                from applefit.detect.preprocess import to_input_tensor
+
+                x = to_input_tensor(rgb, lb)
+                feed = {m.session.get_inputs()[0].name: x.astype(m.info.input_dtype)}
+                net = _median_ms(lambda: m.session.run(None, feed), args.repeat)
+                pre = _median_ms(lambda: to_input_tensor(rgb, lb), args.repeat)
+                raw, _ = m.raw(rgb)
+                dec = _median_ms(lambda: m.decode(raw, lb), args.repeat)
+                ih, iw = m.info.imgsz
+                print(f"{str(path)[-42:]:42s} {task:8s} {iw:4d}x{ih:<4d} {net:11.1f} {pre:11.2f} {dec:10.2f}")
+                out["models"].append(dict(path=str(path), task=task, input=[ih, iw], network_ms=net,
+                                          preprocess_ms=pre, decode_ms=dec))
+
+    cfg = DetectConfig(threads=args.threads)
+    seg = YoloModel(seg_paths[0], task="segment", threads=args.threads)
+    pose = YoloModel(pose_paths[0], task="pose", threads=args.threads)
+    pipe = Pipeline(seg, pose, config=cfg)
+
+    crowded, n_crowded = _crowded_frame(seg)
+    print(f"\npost-processing alone (decode both models + matching), {seg.info.imgsz[1]} px models:")
+    for label, frame in (("typical frame", frames[0]), (f"crowded frame", crowded)):
+        rs, lbs = seg.raw(frame.rgb)
+        rp, lbp = pose.raw(frame.rgb)
+
+        def post() -> int:
+            ds = seg.decode(rs, lbs, conf=cfg.conf, iou=cfg.iou, max_det=cfg.max_det)
+            dp = pose.decode(rp, lbp, conf=cfg.pose_conf, iou=cfg.iou, max_det=cfg.max_det)
+            match_pose_to_masks(ds.boxes, ds.masks, dp.boxes, dp.keypoints, min_iou=cfg.match_min_iou,
+                                kpt_conf=cfg.kpt_conf, near_px=cfg.match_near_px)
+            return len(ds)
+
+        n = post()
+        ms = _median_ms(post, args.repeat)
+        print(f"  {label:16s} {n:3d} apples detected: {ms:6.2f} ms")
+        out["postprocess"][label] = dict(apples=n, ms=ms)
+
+    print("\nfull detection per 640x480 frame (Pipeline.detect: preprocessing, both networks, decoding, matching):")
+    i = iter(range(10**9))
+    det_ms = _median_ms(lambda: pipe.detect(frames[next(i) % len(frames)].rgb), args.repeat)
+    print(f"  {det_ms:.1f} ms  (target <= 150 ms)")
+    j = iter(range(10**9))
+
+    def full() -> None:
+        f = frames[next(j) % len(frames)]
+        pipe.process(f.rgb, f.depth, f.intrinsics)
+
+    try:
+        proc_ms = _median_ms(full, max(3, args.repeat // 4), warmup=1)
+        print(f"  with geometry (Pipeline.process): {proc_ms:.1f} ms")
+    except NotImplementedError:
+        proc_ms = float("nan")
+    out["pipeline"] = dict(detect_ms=det_ms, process_ms=proc_ms)
+
+    if args.recall:
+        from applefit.detect.evaluate import evaluate_frames
+        from applefit.synth import render_frame
+
+        stats = evaluate_frames(seg, (render_frame(200_000 + k) for k in range(args.recall)))
+        print(f"\nrecall on {args.recall} held-out frames (seeds 200000+), apples >= 30 % visible: "
+              f"box {stats.box_recall:.3f}, mask {stats.mask_recall:.3f} of {stats.n_truth}; "
+              f"precision {stats.precision:.3f}")
+        out["recall"] = dict(frames=args.recall, n_truth=stats.n_truth, box=stats.box_recall,
+                             mask=stats.mask_recall, precision=stats.precision)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0

@@ -1,0 +1,156 @@
+"""Model loading, metadata checks and decoding, on small hand-built ONNX graphs with known outputs.
+
+The graphs return constant tensors in the ultralytics export layout, so the exact boxes,
+masks and keypoints that decoding must produce are known by construction.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper, numpy_helper
+
+from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, YoloModel
+from applefit.errors import InputError, ModelError
+
+IN = 64  # input size of the hand-built models: anchors (64/8)^2 + (64/16)^2 + (64/32)^2
+A = 84
+
+
+def const_model(path: Path, outputs: dict[str, np.ndarray], meta: dict[str, str], *,
+                in_shape: tuple = (1, 3, IN, IN)) -> Path:
+    nodes, outs = [], []
+    for name, arr in outputs.items():
+        nodes.append(helper.make_node("Constant", [], [name], value=numpy_helper.from_array(arr.astype(np.float32))))
+        outs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, list(arr.shape)))
+    graph = helper.make_graph(nodes, "g", [helper.make_tensor_value_info("images", TensorProto.FLOAT, list(in_shape))],
+                              outs)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    for k, v in meta.items():
+        p = model.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.save(model, str(path))
+    return path
+
+
+SEG_META = {"task": "segment", "names": "{0: 'apple'}", "stride": "32", "imgsz": f"[{IN}, {IN}]"}
+POSE_META = {"task": "pose", "names": "{0: 'apple'}", "stride": "32", "imgsz": f"[{IN}, {IN}]", "kpt_shape": "[3, 3]"}
+
+
+def seg_outputs() -> dict[str, np.ndarray]:
+    out = np.zeros((1, 4 + 1 + 32, A), np.float32)
+    protos = -np.ones((1, 32, IN // 4, IN // 4), np.float32)
+    protos[0, 0, 4:10, 3:9] = 1.0  # channel 0: positive region around detection 0
+    protos[0, 2] = 1.0  # channel 2: positive everywhere
+
+    def put(i: int, cx: float, cy: float, w: float, h: float, score: float, channel: int) -> None:
+        out[0, :5, i] = [cx, cy, w, h, score]
+        out[0, 5 + channel, i] = 10.0
+
+    put(0, 24, 28, 16, 16, 0.9, 0)  # kept; mask = its box
+    put(1, 25, 28, 16, 16, 0.8, 0)  # IoU 0.89 with 0: suppressed
+    put(2, 50, 50, 8, 8, 0.3, 1)  # its mask is empty: dropped as ultralytics does
+    put(3, 48, 30, 10, 10, 0.6, 2)  # kept; mask = its box
+    return {"output0": out, "output1": protos}
+
+
+def test_segment_decoding_gives_the_constructed_detections(tmp_path: Path) -> None:
+    model = YoloModel(const_model(tmp_path / "seg.onnx", seg_outputs(), SEG_META), task="segment")
+    image = np.zeros((48, 64, 3), np.uint8)  # letterboxed with 8 rows of padding on top
+    det = model.predict(image, conf=0.25)
+    assert len(det) == 2
+    assert np.allclose(det.scores, [0.9, 0.6])
+    assert np.allclose(det.boxes, [[16, 12, 32, 28], [43, 17, 53, 27]])
+    expected = np.zeros((48, 64), bool)
+    expected[12:28, 16:32] = True
+    assert np.array_equal(det.masks[0], expected)
+    expected = np.zeros((48, 64), bool)
+    expected[17:27, 43:53] = True
+    assert np.array_equal(det.masks[1], expected)
+    assert len(model.predict(image, conf=0.7)) == 1
+    # An image twice as large maps everything by 2 (scale 0.5 letterbox).
+    big = model.predict(np.zeros((96, 128, 3), np.uint8), conf=0.25)
+    assert np.allclose(big.boxes, 2 * det.boxes)
+    assert big.masks.shape == (2, 96, 128) and big.masks[0].sum() == 4 * det.masks[0].sum()
+
+
+def test_pose_decoding_and_keypoint_mapping(tmp_path: Path) -> None:
+    out = np.zeros((1, 4 + 1 + 9, A), np.float32)
+    out[0, :5, 7] = [24, 28, 16, 16, 0.9]
+    out[0, 5:, 7] = [24, 20, 0.95, 18, 34, 0.9, 30, 34, 0.1]
+    model = YoloModel(const_model(tmp_path / "pose.onnx", {"output0": out}, POSE_META), task="pose")
+    det = model.predict(np.zeros((48, 64, 3), np.uint8))
+    assert len(det) == 1 and det.masks is None
+    assert np.allclose(det.keypoints[0], [[24, 12, 0.95], [18, 26, 0.9], [30, 26, 0.1]])
+
+
+def test_dynamic_input_size_is_taken_from_imgsz(tmp_path: Path) -> None:
+    path = const_model(tmp_path / "dyn.onnx", seg_outputs(), SEG_META, in_shape=(1, 3, "height", "width"))
+    model = YoloModel(path, task="segment")
+    assert model.info.dynamic and model.info.imgsz == (IN, IN)
+    assert YoloModel(path, task="segment", imgsz=96).info.imgsz == (96, 96)
+    with pytest.raises(InputError, match="multiple of the model stride"):
+        YoloModel(path, task="segment", imgsz=100)
+
+
+def test_wrong_task_is_refused(tmp_path: Path) -> None:
+    seg = const_model(tmp_path / "seg.onnx", seg_outputs(), SEG_META)
+    with pytest.raises(ModelError, match="is a 'segment' model, but a 'pose' model"):
+        YoloModel(seg, task="pose")
+    det = const_model(tmp_path / "det.onnx", {"output0": np.zeros((1, 5, A))}, {**SEG_META, "task": "detect"})
+    with pytest.raises(ModelError, match="'detect' model"):
+        YoloModel(det, task="segment")
+
+
+@pytest.mark.skipif(not BUNDLED_SEG.exists() or not BUNDLED_POSE.exists(), reason="bundled models absent")
+def test_bundled_models_refuse_the_other_task() -> None:
+    with pytest.raises(ModelError, match=r"apple_pose\.onnx is a 'pose' model"):
+        YoloModel(BUNDLED_POSE, task="segment")
+    with pytest.raises(ModelError, match=r"apple_seg\.onnx is a 'segment' model"):
+        YoloModel(BUNDLED_SEG, task="pose")
+
+
+def test_inconsistent_output_width_is_refused(tmp_path: Path) -> None:
+    bad = seg_outputs()
+    bad["output0"] = np.zeros((1, 38, A))  # one value too many for 1 class + 32 coefficients
+    with pytest.raises(ModelError, match="38 values per candidate, expected 37"):
+        YoloModel(const_model(tmp_path / "bad.onnx", bad, SEG_META), task="segment")
+    out = np.zeros((1, 4 + 1 + 9, A), np.float32)
+    with pytest.raises(ModelError, match="kpt_shape"):
+        YoloModel(const_model(tmp_path / "p.onnx", {"output0": out}, {**POSE_META, "kpt_shape": "[4, 3]"}),
+                  task="pose")
+
+
+def test_missing_and_corrupt_files_name_the_file(tmp_path: Path) -> None:
+    missing = tmp_path / "nothere.onnx"
+    with pytest.raises(ModelError, match="nothere.onnx"):
+        YoloModel(missing, task="segment")
+    corrupt = tmp_path / "corrupt.onnx"
+    corrupt.write_bytes(b"\x08\x07this is not an onnx graph" * 10)
+    with pytest.raises(ModelError, match="corrupt.onnx"):
+        YoloModel(corrupt, task="segment")
+    truncated = tmp_path / "truncated.onnx"
+    good = const_model(tmp_path / "good.onnx", seg_outputs(), SEG_META).read_bytes()
+    truncated.write_bytes(good[: len(good) // 2])
+    with pytest.raises(ModelError, match="truncated.onnx"):
+        YoloModel(truncated, task="segment")
+
+
+def test_bad_images_and_options_are_input_errors(tmp_path: Path) -> None:
+    model = YoloModel(const_model(tmp_path / "seg.onnx", seg_outputs(), SEG_META), task="segment")
+    with pytest.raises(InputError, match="uint8"):
+        model.predict(np.zeros((48, 64, 3), np.float32))
+    with pytest.raises(InputError, match=r"\(H, W, 3\)"):
+        model.predict(np.zeros((48, 64), np.uint8))
+    with pytest.raises(InputError, match=r"\(H, W, 3\)"):
+        model.predict(np.zeros((48, 64, 4), np.uint8))
+    with pytest.raises(InputError, match="channels"):
+        model.predict(np.zeros((48, 64, 3), np.uint8), channels="bgra")
+    with pytest.raises(InputError, match="conf"):
+        model.predict(np.zeros((48, 64, 3), np.uint8), conf=1.5)
+    with pytest.raises(InputError, match="numpy array"):
+        model.predict([[0, 0, 0]])  # type: ignore[arg-type]
