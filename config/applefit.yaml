@@ -40,3 +40,19 @@ tracker:
   max_missed: 5                # frames a track survives without a match (short occlusions keep the ID)
   min_hits: 2                  # frames an apple must be matched in to be counted
   velocity_alpha: 0.5          # smoothing of the per-track velocity (camera motion)
+
+detect:
+  # applefit.detect.DetectConfig: YOLO segmentation + pose on onnxruntime (Pipeline)
+  seg_model: ""                # ONNX file ("" = bundled applefit/models/apple_seg.onnx); relative to this file
+  pose_model: ""               # ONNX file ("" = bundled applefit/models/apple_pose.onnx)
+  use_pose: true               # run the keypoint model (stem axis); false = masks only
+  imgsz: 0                     # input size of dynamic-shape exports (0 = from the model); fixed exports ignore it
+  channels: rgb                # channel order of the images: rgb (RealSense rgb8) or bgr (OpenCV)
+  conf: 0.25                   # segmentation score threshold (ultralytics predict default)
+  iou: 0.7                     # NMS IoU threshold (ultralytics default)
+  pose_conf: 0.25              # pose score threshold
+  max_det: 100
+  kpt_conf: 0.5                # keypoints below this confidence are reported as not visible
+  match_min_iou: 0.3           # pose box must overlap the mask box at least this much to be matched
+  match_near_px: 3             # a keypoint counts as on the mask within this many pixels
+  threads: 0                   # onnxruntime threads per model (0 = all cores)
