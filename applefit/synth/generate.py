@@ -246,7 +246,7 @@ def random_scene(rng: np.random.Generator, k: CameraIntrinsics, *, distance_rang
     up = np.array([up[0], up[1] * np.cos(pitch), up[1] * np.sin(pitch)])
     up = _unit(up)
     toward_cam = np.array([0.0, 0.0, -1.0])
-    nc = int(n_clusters if n_clusters is not None else rng.choice([1, 2, 3, 4], p=[0.35, 0.35, 0.2, 0.1]))
+    nc = int(n_clusters if n_clusters is not None else rng.choice([1, 2, 3, 4, 5], p=[0.15, 0.3, 0.3, 0.15, 0.1]))
     lo, hi = distance_range_m
     apple_parts, cap_parts, leaf_parts = [], [empty_capsules()], [empty_leaves()]
     depths = []
@@ -302,7 +302,7 @@ def random_scene(rng: np.random.Generator, k: CameraIntrinsics, *, distance_rang
                                                                           np.zeros((0, 3)), shapes)
     far = max(depths) if depths else hi
     # Canopy leaves scattered through the view, from near the camera to the background.
-    m = int(rng.integers(20, 120) * leaf_density)
+    m = int(rng.integers(15, 80) * leaf_density)
     z = rng.uniform(0.25, far + 0.6, m)
     uu, vv = rng.uniform(-0.1, 1.1, m) * k.width, rng.uniform(-0.1, 1.1, m) * k.height
     cen = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=1)
@@ -350,9 +350,13 @@ def render_frame(seed: int, *, intrinsics: CameraIntrinsics = D435_640x480,
     if not 0.1 <= lo <= hi:
         raise InputError(f"distance_range_m must satisfy 0.1 <= lo <= hi, got {distance_range_m}")
     rng = np.random.default_rng(seed)
-    scene = random_scene(rng, intrinsics, distance_range_m=distance_range_m, n_clusters=n_clusters,
-                         shapes=shapes, leaf_density=leaf_density)
-    return frame_from_scene(scene, intrinsics, rng, sensor=sensor, stamp_ns=stamp_ns, seed=seed)
+    for _attempt in range(4):  # a scene whose apples all fell outside the view is drawn again (same rng)
+        scene = random_scene(rng, intrinsics, distance_range_m=distance_range_m, n_clusters=n_clusters,
+                             shapes=shapes, leaf_density=leaf_density)
+        frame = frame_from_scene(scene, intrinsics, rng, sensor=sensor, stamp_ns=stamp_ns, seed=seed)
+        if frame.apples:
+            break
+    return frame
 
 
 def make_scene(centers_m: np.ndarray, radii_m: np.ndarray, axes: np.ndarray | None = None, *,
@@ -415,7 +419,7 @@ class TreeRow:
 
     def __init__(self, length_m: float = 10.0, seed: int = 0, *, distance_m: float = 0.9,
                  camera_height_m: float = 1.4, tree_spacing_m: float = 0.9, apples_per_tree: tuple[int, int] = (14, 30),
-                 leaves_per_tree: int = 450, shapes: Sequence[str] = SHAPES) -> None:
+                 leaves_per_tree: int = 260, shapes: Sequence[str] = SHAPES) -> None:
         if length_m <= 0 or distance_m <= 0.2 or tree_spacing_m <= 0.1:
             raise InputError(f"TreeRow needs length_m > 0, distance_m > 0.2, tree_spacing_m > 0.1 "
                              f"(got {length_m}, {distance_m}, {tree_spacing_m})")
@@ -446,7 +450,7 @@ class TreeRow:
                 r = rng.uniform(*DIAMETER_RANGE_M) / 2
                 for _try in range(8):
                     p = pts[rng.integers(0, len(pts))] + down * (r + rng.uniform(0.015, 0.05)) + rng.normal(0, 0.03, 3)
-                    p[2] = np.clip(p[2], z0 - 0.05 + r, z0 + 0.4)
+                    p[2] = np.clip(p[2], z0 - 0.05 + r, z0 + 0.25)
                     if not apple_c or (np.linalg.norm(np.array(apple_c) - p, axis=1) >= np.array(apple_r) + r).all():
                         apple_c.append(p)
                         apple_r.append(r)

@@ -200,6 +200,27 @@ def _plane_maps(pl: Plane, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]
     return t, np.stack([r1 / pl.texel_m, r2 / pl.texel_m, den_row])
 
 
+def _plane_depth_at(pl: Plane, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """Depth of a background plane along arbitrary rays (x, y, 1), relief and gaps included."""
+    n = np.cross(pl.e1, pl.e2)
+    on = float(pl.origin @ n)
+    d = np.stack([dx, dy, np.ones_like(dx)], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = on / (d @ n)
+    p = np.where(np.isfinite(t), t, 0.0)[:, None] * d - pl.origin
+    s, s2 = p @ pl.e1, p @ pl.e2
+    s0, s1, t0, t1 = pl.bounds
+    ok = (t > NEAR_M) & (s >= s0) & (s <= s1) & (s2 >= t0) & (s2 <= t1)
+    if pl.kind == "foliage":
+        relief = textures.plane_tile(pl.kind, pl.variant)[1]
+        # Nearest texel, as cv2.warpPerspective(INTER_NEAREST) picks it.
+        r = relief.ravel()[textures.tile_index(np.round(s / pl.texel_m), np.round(s2 / pl.texel_m))]
+        t = t - pl.depth_amp_m * np.maximum(r, 0.0)
+        if pl.gaps:
+            ok &= r >= 0
+    return np.where(ok, t, np.inf)
+
+
 # --------------------------------------------------------------------------- scene queries
 
 def apple_bound_radius(apples: Apples) -> np.ndarray:
@@ -245,6 +266,8 @@ def first_hit_depth(scene: Scene, points: np.ndarray, *, skip_stem_of: np.ndarra
     ap = scene.apples
     for i in range(len(ap)):
         best = np.minimum(best, apple_hit(ap, i, dx, dy)[0])
+    for pl in scene.planes:  # background planes, with the foliage relief as rendered
+        best = np.minimum(best, _plane_depth_at(pl, dx, dy))
     lv, cp = scene.leaves, scene.capsules
     if len(lv):
         rj, li = np.divmod(np.arange(k * len(lv)), len(lv))

@@ -23,6 +23,13 @@ def _wrap_blur(x: np.ndarray, sigma_x: float, sigma_y: float | None = None) -> n
     return big[py:py + x.shape[0], px:px + x.shape[1]]
 
 
+def _wrapped_offsets(x: float, y: float, reach: float, size: int) -> list[tuple[int, int]]:
+    """Offsets at which a shape centred at (x, y) reaching ``reach`` px must also be drawn so the tile wraps."""
+    ox = [0] + ([size] if x < reach else []) + ([-size] if x > size - reach else [])
+    oy = [0] + ([size] if y < reach else []) + ([-size] if y > size - reach else [])
+    return [(a, b) for a in ox for b in oy]
+
+
 def _blurred_noise(rng: np.random.Generator, size: int, sigma: float) -> np.ndarray:
     """Wrapping Gaussian-filtered white noise, rescaled to zero mean and unit std."""
     n = rng.standard_normal((size, size)).astype(np.float32)
@@ -63,17 +70,22 @@ def foliage_texture(variant: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for i in range(n):
         h = (i + 1) / n
         c = (float(cols[i, 0]), float(cols[i, 1]), float(cols[i, 2]))
-        center = (int(cxy[i, 0]), int(cxy[i, 1]))
         ax = (int(axes_len[i]), max(2, int(axes_w[i])))
-        cv2.ellipse(albedo, center, ax, float(angle[i]), 0, 360, c, -1)
-        cv2.ellipse(height, center, ax, float(angle[i]), 0, 360, h, -1)
-        cv2.ellipse(leaf_mask, center, ax, float(angle[i]), 0, 360, 1, -1)
+        for ox, oy in _wrapped_offsets(cxy[i, 0], cxy[i, 1], ax[0] + 1, t):
+            center = (int(cxy[i, 0]) + ox, int(cxy[i, 1]) + oy)
+            cv2.ellipse(albedo, center, ax, float(angle[i]), 0, 360, c, -1)
+            cv2.ellipse(height, center, ax, float(angle[i]), 0, 360, h, -1)
+            cv2.ellipse(leaf_mask, center, ax, float(angle[i]), 0, 360, 1, -1)
     albedo = _wrap_blur(albedo, 0.7)
     # Small branches: dark brown strokes.
     for _ in range(25):
         p0 = rng.integers(0, t, 2)
         p1 = p0 + rng.integers(-120, 120, 2)
-        cv2.line(albedo, (int(p0[0]), int(p0[1])), (int(p1[0]), int(p1[1])), (0.18, 0.13, 0.08), int(rng.integers(2, 5)))
+        width = int(rng.integers(2, 5))
+        for ox in (-t, 0, t):
+            for oy in (-t, 0, t):
+                cv2.line(albedo, (int(p0[0]) + ox, int(p0[1]) + oy), (int(p1[0]) + ox, int(p1[1]) + oy),
+                         (0.18, 0.13, 0.08), width)
     gap &= leaf_mask == 0
     return np.clip(albedo, 0, 1), height, gap
 
@@ -92,8 +104,9 @@ def ground_texture(variant: int) -> np.ndarray:
         p0 = rng.integers(0, t, 2)
         d = rng.normal(0, 1, 2) * 6
         c = grass * rng.uniform(0.6, 1.4)
-        cv2.line(albedo, (int(p0[0]), int(p0[1])), (int(p0[0] + d[0]), int(p0[1] + d[1])),
-                 (float(c[0]), float(c[1]), float(c[2])), 1)
+        for ox, oy in _wrapped_offsets(p0[0], p0[1], 20, t):
+            cv2.line(albedo, (int(p0[0]) + ox, int(p0[1]) + oy), (int(p0[0] + d[0]) + ox, int(p0[1] + d[1]) + oy),
+                     (float(c[0]), float(c[1]), float(c[2])), 1)
     return np.clip(albedo, 0, 1).astype(np.float32)
 
 
