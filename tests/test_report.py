@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import re
@@ -222,21 +224,29 @@ def test_compare_puts_runs_side_by_side(tmp_path: Path) -> None:
     assert "D435 640x480" in page and "other params" in page and "colspan=\"2\"" in page
 
 
-def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def _cli(*argv: str) -> tuple[int, str, str]:
+    # Plain redirection rather than capsys: a closed capsys stream must not outlive this test in
+    # modules that main() imports (a default argument bound to sys.stderr would keep it).
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(list(argv))
+    return code, out.getvalue(), err.getvalue()
+
+
+def test_cli(tmp_path: Path) -> None:
     make_run(tmp_path / "run" / "apples.csv")
-    assert main(["report", str(tmp_path / "run")]) == 0
-    out = capsys.readouterr().out
+    code, out, _ = _cli("report", str(tmp_path / "run"))
+    assert code == 0
     assert str(tmp_path / "run" / "report" / "report.html") in out and "diameter MAE mm" in out
     make_run(tmp_path / "b.csv", seed=3)
-    assert main(["report", "--compare", str(tmp_path / "run" / "apples.csv"), str(tmp_path / "b.csv"),
-                 "--out", str(tmp_path / "cmp"), "--no-band"]) == 0
-    assert (tmp_path / "cmp" / "compare.html").exists()
+    code, _, _ = _cli("report", "--compare", str(tmp_path / "run" / "apples.csv"), str(tmp_path / "b.csv"),
+                      "--out", str(tmp_path / "cmp"), "--no-band")
+    assert code == 0 and (tmp_path / "cmp" / "compare.html").exists()
     (tmp_path / "bad.csv").write_text("")
-    assert main(["report", str(tmp_path / "bad.csv"), "--out", str(tmp_path / "bad")]) == 1
-    err = capsys.readouterr().err
-    assert "empty" in err and "Traceback" not in err
+    code, _, err = _cli("report", str(tmp_path / "bad.csv"), "--out", str(tmp_path / "bad"))
+    assert code == 1 and "empty" in err and "Traceback" not in err
     assert (tmp_path / "bad" / "report.html").exists()
-    assert main(["report"]) == 1
+    assert _cli("report")[0] == 1
 
 
 def test_report_of_a_synthetic_run_through_the_real_pipeline(tmp_path: Path) -> None:
@@ -279,7 +289,7 @@ def test_report_from_results_mcap_with_truth_from_the_input_bag(tmp_path: Path) 
 
     bag = tmp_path / "row.mcap"
     write_synthetic_bag(bag, frames=6, fps=15, seed=5)
-    assert main(["run", str(bag), "--out", str(tmp_path / "run"), "--masks", "gt", "--quiet", "--no-images"]) == 0
+    assert _cli("run", str(bag), "--out", str(tmp_path / "run"), "--masks", "gt", "--quiet", "--no-images")[0] == 0
     from_csv = build_report(tmp_path / "run" / "apples.csv", out_dir=tmp_path / "r_csv").summary
     result = build_report(tmp_path / "run" / "results.mcap", out_dir=tmp_path / "r_mcap", ground_truth=bag)
     s = result.summary
