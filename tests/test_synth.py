@@ -231,3 +231,12 @@ def test_tree_row_views_keep_apple_ids_and_world_positions():
     f = render_view(row, pose, K, seed=1)
     for a in f.apples:
         np.testing.assert_allclose(a.center, pose[:3, :3].T @ (world[a.apple_id] - pose[:3, 3]), atol=1e-12)
+
+
+def test_cli_bag_option(tmp_path, capsys):
+    pytest.importorskip("applefit.bag.synthbag", reason="the synthetic bag writer (ros) is not available")
+    out = tmp_path / "row.mcap"
+    assert main(["synth", "--bag", str(out), "--frames", "2", "--seed", "1"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["frames"] == 2 and info["apples_seen"] > 0
+    assert out.exists() and out.stat().st_size > 0

@@ -318,6 +318,7 @@ def random_scene(rng: np.random.Generator, k: CameraIntrinsics, *, distance_rang
 
     planes = []
     right = _unit(np.cross(up, toward_cam))  # image right in the plane of the wall
+    ground_end = np.inf
     if rng.random() < 0.9:
         zb = far + rng.uniform(0.3, 2.0)
         tilt = _unit(toward_cam + rng.normal(0, 0.2, 3))
@@ -326,10 +327,11 @@ def random_scene(rng: np.random.Generator, k: CameraIntrinsics, *, distance_rang
         planes.append(Plane(origin=np.array([0.0, 0.0, zb]) + rng.uniform(-5, 5, 3) * [1, 1, 0], e1=e1, e2=e2,
                             kind="foliage", variant=int(rng.integers(0, 6)), texel_m=rng.uniform(0.003, 0.008) * zb / 2,
                             tint=rng.uniform(0.8, 1.2, 3), depth_amp_m=rng.uniform(0.05, 0.3)))
+        ground_end = zb + 0.5  # the orchard floor ends under the wall: through its gaps only sky
     cam_h = rng.uniform(0.6, 2.2)
     fwd = _unit(np.cross(right, up))
     planes.append(Plane(origin=-up * cam_h, e1=right, e2=fwd, kind="ground", variant=int(rng.integers(0, 6)),
-                        texel_m=0.006, tint=rng.uniform(0.8, 1.2, 3)))
+                        texel_m=0.006, tint=rng.uniform(0.8, 1.2, 3), bounds=(-np.inf, np.inf, -np.inf, ground_end)))
     lighting = random_lighting(rng, up, toward_cam)
     return Scene(apples, concat_leaves(leaf_parts), concat_capsules(cap_parts), planes, lighting)
 

@@ -107,7 +107,8 @@ def ground_texture(variant: int) -> np.ndarray:
         for ox, oy in _wrapped_offsets(p0[0], p0[1], 20, t):
             cv2.line(albedo, (int(p0[0]) + ox, int(p0[1]) + oy), (int(p0[0] + d[0]) + ox, int(p0[1] + d[1]) + oy),
                      (float(c[0]), float(c[1]), float(c[2])), 1)
-    return np.clip(albedo, 0, 1).astype(np.float32)
+    # A little low-pass: the floor is seen at grazing angles, where nearest-texel lookups sparkle.
+    return np.clip(_wrap_blur(albedo.astype(np.float32), 1.0), 0, 1)
 
 
 @lru_cache(maxsize=2)
