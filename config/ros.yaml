@@ -35,7 +35,7 @@ apple_estimator:
     queue_size: 2                    # frames waiting for processing; beyond that the oldest is dropped
     marker_lifetime_s: 0.5
     publish_debug_image: true        # only rendered while someone subscribes
-    gt_wait_s: 0.2
+    gt_wait_s: 1.0
     stats_period_s: 5.0
 
 apple_receiver:

@@ -55,7 +55,7 @@ DEFAULTS: dict[str, Any] = {
     "queue_size": 2,                   # frames waiting for the worker; beyond that the oldest is dropped
     "marker_lifetime_s": 0.5,
     "publish_debug_image": True,
-    "gt_wait_s": 0.2,                  # in masks:=gt, how long to wait for a frame's ground truth
+    "gt_wait_s": 1.0,                  # in masks:=gt, how long to wait for a frame's ground truth
     "stats_period_s": 5.0,
 }
 
@@ -119,9 +119,9 @@ class AppleEstimator(Node):
 
         q = qos(self.p["qos_reliability"], self.p["qos_depth"], node=self)
 
-        def sub(msgtype: type, topic: str, cb: Any) -> Any:
+        def sub(msgtype: type, topic: str, cb: Any, profile: Any = q) -> Any:
             ev = SubscriptionEventCallbacks(incompatible_qos=incompatible_qos_logger(self, f"subscription {topic}", bump))
-            return self.create_subscription(msgtype, topic, cb, q, event_callbacks=ev)
+            return self.create_subscription(msgtype, topic, cb, profile, event_callbacks=ev)
 
         self.subs = [
             sub(Image, self.p["color_topic"], self._on_color),
@@ -129,16 +129,20 @@ class AppleEstimator(Node):
             sub(CameraInfo, self.p["camera_info_topic"], self._on_info),
         ]
         if self.p["masks"] == "gt":
-            self.subs.append(sub(String, self.p["ground_truth_topic"], self._on_truth))
-        out_q = qos("reliable", 10)
+            # Small messages, needed for every frame: a deep history so none is overwritten while
+            # the executor is busy (the frame queue, not this topic, decides what is dropped).
+            self.subs.append(sub(String, self.p["ground_truth_topic"], self._on_truth,
+                                 qos(self.p["qos_reliability"], 100)))
+        # Results are small: a deep reliable history so a busy subscriber loses none of them.
+        out_q = qos("reliable", 100)
 
-        def pub(msgtype: type, topic: str) -> Any:
+        def pub(msgtype: type, topic: str, profile: Any = out_q) -> Any:
             ev = PublisherEventCallbacks(incompatible_qos=incompatible_qos_logger(self, f"publisher {topic}", bump))
-            return self.create_publisher(msgtype, topic, out_q, event_callbacks=ev)
+            return self.create_publisher(msgtype, topic, profile, event_callbacks=ev)
 
         self.pub_markers = pub(MarkerArray, "~/markers")
         self.pub_poses = pub(PoseArray, "~/poses")
-        self.pub_debug = pub(Image, "~/debug_image")
+        self.pub_debug = pub(Image, "~/debug_image", qos("reliable", 2))
         self.pub_json = pub(String, "~/apples_json")
         self.pub_apples = None
         try:
@@ -224,6 +228,8 @@ class AppleEstimator(Node):
             try:
                 self._process(cmsg, dmsg, k)
             except Exception as exc:  # noqa: BLE001 - keep the node alive on any per-frame failure
+                if not self.context.ok():
+                    return  # shutting down (Ctrl-C): publishing fails, nothing to report
                 self.counts["errors"] += 1
                 self.get_logger().error(f"frame not processed: {type(exc).__name__}: {exc}",
                                         throttle_duration_sec=2.0)

@@ -65,6 +65,7 @@ class BagPlayer(Node):
         self._offset_ns = 0
         self._last_t = -(2**63)
         self._waiting_since = time.monotonic()
+        self._matched_at: float | None = None
         self._next: tuple[str, str, int, Any] | None = None
         self.timer = self.create_timer(0.002, self._tick)
 
@@ -99,13 +100,21 @@ class BagPlayer(Node):
                                    (self.p["depth_topic"], "sensor_msgs/msg/Image"),
                                    (self.p["camera_info_topic"], "sensor_msgs/msg/CameraInfo")):
                 self._publisher(topic, msgtype)
-            waited = time.monotonic() - self._waiting_since
+            if self.p["publish_ground_truth"]:
+                self._publisher(self.p["ground_truth_topic"], "std_msgs/msg/String")
+            now = time.monotonic()
+            waited = now - self._waiting_since
             need = int(self.p["wait_for_subscribers"])
-            have = min(pub.get_subscription_count() for pub in self.pubs.values())
-            if need and have < need:
-                if waited < float(self.p["wait_timeout_s"]):
-                    return
-                self.get_logger().warning(f"no subscriber after {waited:.1f} s: publishing anyway")
+            camera = [self.pubs[self.p[k]] for k in ("color_topic", "depth_topic", "camera_info_topic")]
+            if need and self._matched_at is None:
+                if min(pub.get_subscription_count() for pub in camera) < need:
+                    if waited < float(self.p["wait_timeout_s"]):
+                        return
+                    self.get_logger().warning(f"no subscriber after {waited:.1f} s: publishing anyway")
+                self._matched_at = now
+            # The subscribers' other endpoints (ground truth) match in the same moment; give them a breath.
+            if need and now - (self._matched_at or now) < 0.5:
+                return
             if waited < float(self.p["start_delay_s"]):
                 return
             self._t0_wall = time.monotonic()

@@ -5,7 +5,9 @@ synchroniser. A set is emitted only once it is certain that no better set can st
 arrive (each stream is assumed to arrive in stamp order, as a camera driver or a bag
 delivers it): the earliest queued message is the pivot; its partners are the heads of
 the other queues; the set is final when each partner is within ``slop`` of the pivot
-and the pivot is also the partner's nearest message of its own stream. Each message is
+and the pivot is also the partner's nearest message of its own stream (known once the
+pivot's stream has a later message, or at once when the partner is closer than half
+that stream's period, so a periodic camera adds no extra frame of latency). Each message is
 used at most once; messages that can no longer be matched are dropped and counted.
 """
 
@@ -71,6 +73,8 @@ class ApproximateTimeSync:
         self._stamps: list[list[int]] = [[] for _ in range(n_streams)]
         self._items: list[list[Any]] = [[] for _ in range(n_streams)]
         self._last_out: list[int] = [-(2**63)] * n_streams
+        self._newest: list[int | None] = [None] * n_streams
+        self._period: list[int] = [0] * n_streams  # ns, 0 until two messages arrived
         self.stats = SyncStats()
 
     @classmethod
@@ -97,6 +101,14 @@ class ApproximateTimeSync:
             self._drop(stream, "late")
             return []
         stamps, items = self._stamps[stream], self._items[stream]
+        last = self._newest[stream]
+        if last is not None and stamp_ns > last:
+            # Running estimate of the stream period (robust to a dropped frame: cap the step).
+            step = stamp_ns - last
+            prev = self._period[stream]
+            self._period[stream] = step if prev == 0 else int(0.8 * prev + 0.2 * min(step, 2 * prev))
+        if last is None or stamp_ns > last:
+            self._newest[stream] = stamp_ns
         k = bisect.bisect_right(stamps, stamp_ns)
         stamps.insert(k, stamp_ns)
         items.insert(k, item)
@@ -146,7 +158,11 @@ class ApproximateTimeSync:
                     self._drop(p, "no_partner")
                     continue
             elif not final and any(self._stamps[s][0] > tp for s in others):
-                return out  # a closer message of the pivot's stream may still come
+                # A closer message of the pivot's stream may still come, unless the stream is
+                # periodic and its next message (about one period later) must be farther away.
+                period = self._period[p]
+                if not (period > 0 and all(2 * (self._stamps[s][0] - tp) < period for s in others)):
+                    return out
             group = []
             for s in range(n):
                 t, item = self._pop_head(s)
