@@ -34,9 +34,9 @@ def make_run(path: Path, *, seed: int = 0, circle_bias_m: float = -0.002, with_t
             for i in range(N_APPLES):
                 if (i + f) % 4 == 0:  # not every apple in every frame
                     continue
-                dist = 0.35 + 1.6 * ((i * 7 + f * 3) % 29) / 29.0
+                dist = 0.35 + 1.6 * ((i * 7 + f * 3) % 29) / 29.0  # depth Z of the centre
                 vis = 0.35 + 0.6 * ((i * 5 + f) % 11) / 11.0
-                center = np.array([0.05, -0.02, math.sqrt(dist**2 - 0.05**2 - 0.02**2)])
+                center = np.array([0.05, -0.02, dist])
                 circle = radius_gt[i] + circle_bias_m / 2 + 0.001 * rng.standard_normal()
                 pc = radius_gt[i] + 0.0006 * rng.standard_normal()
                 sphere = radius_gt[i] + 0.0004 * dist * rng.standard_normal()
@@ -47,7 +47,8 @@ def make_run(path: Path, *, seed: int = 0, circle_bias_m: float = -0.002, with_t
                            Z_m=center[2], Radius_cm=rec * 100, Theta_rad=0.0, frame=f, radius_m=rec,
                            method="sphere" if vis > 0.5 else "circle_pc", circle_radius_m=circle,
                            circle_pc_radius_m=pc, sphere_radius_m=sphere, axis_x=axis[0], axis_y=axis[1],
-                           axis_z=axis[2], axis_status="stem_and_base", status="ok", distance_m=dist)
+                           axis_z=axis[2], axis_status="stem_and_base", status="ok",
+                           distance_m=float(np.linalg.norm(center)))
                 if with_truth:
                     row.update(gt_id=i + 1, gt_radius_m=radius_gt[i], gt_visible_fraction=vis, gt_x_m=center[0],
                                gt_y_m=center[1], gt_z_m=center[2], gt_axis_x=axis_gt[i, 0],
@@ -267,7 +268,7 @@ def test_report_of_a_synthetic_run_through_the_real_pipeline(tmp_path: Path) -> 
                 circle.append(a.circle_radius)
                 sphere.append(a.sphere_radius)
                 truth_r.append(g.radius)
-                dist.append(float(np.linalg.norm(g.center)))
+                dist.append(float(g.center[2]))
     result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "report")
     s = result.summary
     assert result.ok and s["has_ground_truth"] and s["input"]["rows"] == len(truth_r) > 0
@@ -303,3 +304,20 @@ def test_report_from_results_mcap_with_truth_from_the_input_bag(tmp_path: Path) 
     # The input bag is not a results bag: a clear problem, and a page saying so.
     bad = build_report(bag, out_dir=tmp_path / "r_bad")
     assert not bad.ok and "no applefit_msgs/msg/AppleArray" in bad.problems[0]
+
+
+def test_independent_frames_get_no_consistency(tmp_path: Path) -> None:
+    # Bench-style data: IDs restart in every frame, so an ID is a different apple in each frame.
+    rows = []
+    rng = np.random.default_rng(2)
+    for f in range(4):
+        for i in range(5):
+            r = rng.uniform(0.03, 0.045)
+            rows.append(dict(ID=i, Timestamp=float(f), X_m=0.0, Y_m=0.0, Z_m=1.0, Radius_cm=100 * r, frame=f,
+                             radius_m=r, sphere_radius_m=r, circle_radius_m=r, gt_radius_m=r + 0.001))
+    with ResultsCsvWriter(tmp_path / "apples.csv") as w:
+        w.write_frame(rows)
+    s = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r").summary
+    assert not s["ids_following_apples"] and s["consistency"]["sphere"]["n_apples"] == 0
+    assert any("refer to different true apples" in n for n in s["notes"])
+    assert s["accuracy"]["all"]["sphere"]["bias_mm"] == pytest.approx(-2.0)

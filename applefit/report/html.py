@@ -158,7 +158,7 @@ def _cards(runs: Runs) -> str:
         (fmt(h["unique_ids"], "int"), "apple IDs"),
         (fmt(h["frames"], "int"), "frames"),
         (f"{fmt(h['mean_diameter_cm']['recommended'], 'cm')} cm", "mean diameter, recommended"),
-        (f"{fmt(h['mean_distance_m'], 'm')} m", "mean distance"),
+        (f"{fmt(h['mean_distance_m'], 'm')} m", "mean depth Z of the apples"),
     ]
     band = s.get("reference_band_cm")
     if band:
@@ -227,7 +227,7 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
                  "geometric least squares on the mask's 3D points; recommended: the estimate applefit picks or "
                  "weights per apple.</p>")
     ov_metrics = [("n", "n", "n"), ("mean_cm", "mean (cm)", "cm"), ("median_cm", "median (cm)", "cm"),
-                  ("sd_cm", "SD (cm)", "cm"), ("mean_distance_m", "mean distance (m)", "m")]
+                  ("sd_cm", "SD (cm)", "cm"), ("mean_distance_m", "mean depth Z (m)", "m")]
     if band:
         ov_metrics += [("band_share", f"in {band[0]}-{band[1]} cm", "pct"),
                        ("band_share_per_apple", "in band, per apple", "pct")]

@@ -36,7 +36,7 @@ METHODS: tuple[Method, ...] = (
 )
 METHOD_BY_KEY = {m.key: m for m in METHODS}
 
-#: Distance bins (metres, lo <= d < hi), as in ``applefit bench accuracy``.
+#: Distance bins (metres, lo <= d < hi; d = depth Z of the apple centre), as in ``applefit bench accuracy``.
 DISTANCE_BINS_M: tuple[tuple[float, float], ...] = ((0.3, 0.6), (0.6, 1.0), (1.0, 1.5), (1.5, 2.0))
 #: Visible-fraction bins (lo < v <= hi) with their labels.
 VISIBILITY_BINS: tuple[tuple[float, float, str], ...] = (
@@ -180,6 +180,28 @@ def per_apple_spread(ids: np.ndarray, diameter_m: np.ndarray, *, min_frames: int
     }
 
 
+def ids_with_changing_truth(table: ApplesTable) -> tuple[int, int]:
+    """(IDs seen in >= 2 rows, of those the IDs whose ground truth changes between rows).
+
+    An ID whose true apple (``gt_id``, else ``gt_radius_m``) changes is either a
+    tracker ID switch or, when most IDs do, data of independent frames whose IDs
+    restart per frame (``applefit bench accuracy``): then the IDs do not follow apples.
+    """
+    ids = table["ID"]
+    if len(ids) == 0:
+        return 0, 0
+    key = np.where(np.isfinite(table["gt_id"]), table["gt_id"], table["gt_radius_m"] * 1e6)
+    uniq, inv, count = np.unique(ids, return_inverse=True, return_counts=True)
+    known = np.isfinite(key)
+    lo = np.full(len(uniq), np.inf)
+    hi = np.full(len(uniq), -np.inf)
+    np.minimum.at(lo, inv[known], key[known])
+    np.maximum.at(hi, inv[known], key[known])
+    multi = count >= 2
+    changing = multi & np.isfinite(lo) & (hi - lo > 1e-3)
+    return int(multi.sum()), int(changing.sum())
+
+
 def axis_angle_deg(axis: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """Angle in degrees between estimated and true axes, (N, 3) each (directed: base -> stem); NaN if unknown."""
     a, t = np.asarray(axis, float), np.asarray(truth, float)
@@ -200,9 +222,12 @@ def angle_stats(angle_deg: np.ndarray) -> dict[str, float]:
 
 
 def truth_distance_m(table: ApplesTable) -> np.ndarray:
-    """Range camera -> true centre where known, else the estimated ``distance_m``."""
-    gt = np.sqrt(table["gt_x_m"] ** 2 + table["gt_y_m"] ** 2 + table["gt_z_m"] ** 2)
-    return np.where(np.isfinite(gt), gt, table["distance_m"])
+    """Distance used for the bins: depth Z of the true centre where known, else of the estimated centre.
+
+    Depth Z (along the optical axis), as ``applefit bench accuracy`` bins, so both
+    give the same tables for the same apples.
+    """
+    return np.where(np.isfinite(table["gt_z_m"]), table["gt_z_m"], table["Z_m"])
 
 
 def diameter_errors_m(table: ApplesTable) -> dict[str, np.ndarray]:
@@ -235,6 +260,7 @@ __all__ = [
     "diameter_summary",
     "distance_bin_masks",
     "error_stats",
+    "ids_with_changing_truth",
     "per_apple_spread",
     "truth_distance_m",
     "visibility_bin_masks",

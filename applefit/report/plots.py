@@ -68,7 +68,7 @@ def error_vs_distance(table: ApplesTable, summary: dict[str, Any]) -> str | None
         jitter = rng.uniform(-0.01, 0.01, keep.sum())  # separate the methods' dots a little
         ax.scatter(dist[keep] + jitter, e[keep], s=7, alpha=0.45, color=m.color, label=m.label, linewidths=0)
     ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_xlabel("distance camera to apple centre (m)")
+    ax.set_xlabel("distance: true depth Z of the apple centre (m)")
     ax.set_ylabel("diameter error, estimate - truth (mm)")
     ax.set_title("Diameter error vs distance")
     ax.legend(loc="best", fontsize=8, markerscale=2)
@@ -97,7 +97,7 @@ def error_vs_distance(table: ApplesTable, summary: dict[str, Any]) -> str | None
         ax.plot(centers, crb_bins, "s", color=CRB_COLOR, mfc="none", ms=8,
                 label="precision limit of the apples in the bin (RMS)")
     ax.set_yscale("log")
-    ax.set_xlabel("distance (m), bins " + ", ".join(f"{lo}-{hi}" for lo, hi in DISTANCE_BINS_M))
+    ax.set_xlabel("depth Z (m), bins " + ", ".join(f"{lo}-{hi}" for lo, hi in DISTANCE_BINS_M))
     ax.set_ylabel("diameter RMSE / 1-sigma bound (mm, log)")
     ax.set_title("Accuracy per distance bin vs the physical limit")
     ax.legend(loc="best", fontsize=7.5)
@@ -247,7 +247,7 @@ def axis_error(table: ApplesTable, summary: dict[str, Any]) -> str | None:
     for s in acc["axis"]["by_status"]:
         keep = (status == s) & np.isfinite(angle)
         ax.scatter(dist[keep], angle[keep], s=8, alpha=0.5, color=colors.get(s, "#d62728"), label=s, linewidths=0)
-    ax.set_xlabel("distance (m)")
+    ax.set_xlabel("true depth Z of the apple centre (m)")
     ax.set_ylabel("axis error (degrees)")
     ax.set_title("3D axis error vs distance")
     ax.legend(fontsize=8)
@@ -284,7 +284,7 @@ def diameter_distributions(table: ApplesTable, summary: dict[str, Any]) -> str |
     ax.set_title("Diameter distribution per method")
     ax.legend(fontsize=7.5)
     ax = axes[0, 1]
-    dist = table["distance_m"]
+    dist = table["Z_m"]
     for m in METHODS:
         keep = np.isfinite(diam[m.key]) & np.isfinite(dist)
         ax.scatter(dist[keep], diam[m.key][keep], s=7, alpha=0.45, color=m.color, label=m.label, linewidths=0)
@@ -296,7 +296,7 @@ def diameter_distributions(table: ApplesTable, summary: dict[str, Any]) -> str |
         d_lo, d_hi = np.percentile(finite_d, [1, 99])
         pad = 0.1 * (d_hi - d_lo) + 0.05
         ax.set_xlim(max(d_lo - pad, 0.0), d_hi + pad)
-    ax.set_xlabel("estimated distance to apple centre (m)")
+    ax.set_xlabel("estimated depth Z of the apple centre (m)")
     ax.set_ylabel("diameter (mm)")
     ax.set_title("Diameter vs distance")
     ax.legend(fontsize=7.5, markerscale=2)
@@ -306,10 +306,12 @@ def diameter_distributions(table: ApplesTable, summary: dict[str, Any]) -> str |
 def consistency(table: ApplesTable, summary: dict[str, Any]) -> str | None:
     """Spread of each tracked apple's diameter over its frames vs its distance, with the precision bound."""
     ids = table["ID"]
+    if not summary.get("ids_following_apples", True):
+        return None
     fig, axes = _figure(8.0, 4.4)
     ax = axes[0, 0]
     drawn = False
-    dist = table["distance_m"]
+    dist = table["Z_m"]
     for m in METHODS:
         spread = per_apple_spread(ids, 2.0 * table[m.column])
         if not spread["n_apples"]:
@@ -329,7 +331,7 @@ def consistency(table: ApplesTable, summary: dict[str, Any]) -> str | None:
     ax.plot(curve["range_m"], curve["diameter_sigma_mm"], "--", color=CRB_COLOR,
             label=f"precision limit (1 sigma), fully visible {200 * curve['radius_m']:.1f} cm apple")
     ax.set_yscale("log")
-    ax.set_xlabel("apple's mean distance over its frames (m)")
+    ax.set_xlabel("apple's mean depth Z over its frames (m)")
     ax.set_ylabel("SD of the apple's diameter over frames (mm, log)")
     ax.set_title("Per-apple consistency across frames (precision without ground truth)")
     ax.legend(fontsize=7.5)
@@ -383,7 +385,7 @@ def compare_distance_rmse(summaries: Sequence[tuple[str, dict[str, Any]]]) -> st
         ax.plot(curve["range_m"], curve["diameter_sigma_mm"], ls, color=CRB_COLOR, lw=0.9,
                 label=f"{label}: precision limit")
     ax.set_yscale("log")
-    ax.set_xlabel("distance (m)")
+    ax.set_xlabel("depth Z of the apple centre (m)")
     ax.set_ylabel("diameter RMSE / 1-sigma bound (mm, log)")
     ax.set_title("Accuracy per distance bin, runs side by side")
     ax.legend(fontsize=7, ncol=2)

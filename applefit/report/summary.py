@@ -23,6 +23,7 @@ from applefit.report.metrics import (
     diameter_summary,
     distance_bin_masks,
     error_stats,
+    ids_with_changing_truth,
     per_apple_spread,
     truth_distance_m,
     visibility_bin_masks,
@@ -121,7 +122,7 @@ def summarize(
         notes.append(f"No values for: {', '.join(absent)} (column empty or missing in the input).")
 
     # Distribution of each method's diameters, band share, mean distance.
-    dist = table["distance_m"]
+    dist = table["Z_m"]  # distance = depth of the centre, as the bins and the bench
     overview = {}
     for m in METHODS:
         d = 2.0 * table[m.column]
@@ -135,11 +136,23 @@ def summarize(
     summary["agreement"] = {f"{a}_vs_{b}": {"a": a, "b": b, **agreement_mm(table, a, b)}
                             for a, b in AGREEMENT_PAIRS}
 
-    # Per-apple consistency across frames.
-    consistency = {m.key: per_apple_spread(ids, 2.0 * table[m.column]) for m in METHODS}
+    # Per-apple consistency across frames (only where IDs follow apples).
+    n_multi, n_changing = ids_with_changing_truth(table)
+    untracked = n_multi > 0 and n_changing > n_multi / 2
+    summary["ids_following_apples"] = not untracked
+    if untracked:
+        notes.append(f"{n_changing} of {n_multi} apple IDs seen in several frames refer to different true apples "
+                     "(independent frames, e.g. bench data, whose IDs restart per frame): per-apple consistency "
+                     "is not computed.")
+        consistency = {m.key: per_apple_spread(ids[:0], table[m.column][:0]) for m in METHODS}
+    else:
+        if n_changing:
+            notes.append(f"{n_changing} of {n_multi} tracked apple IDs changed their true apple (tracker ID "
+                         "switches): their spread includes the switch.")
+        consistency = {m.key: per_apple_spread(ids, 2.0 * table[m.column]) for m in METHODS}
     summary["consistency"] = {k: {kk: vv for kk, vv in v.items() if kk not in ("ids", "sd_mm", "n_frames", "mean_mm")}
                               for k, v in consistency.items()}
-    if n and consistency["recommended"]["n_apples"] == 0 and consistency["circle"]["n_apples"] == 0:
+    if n and not untracked and consistency["recommended"]["n_apples"] == 0 and consistency["circle"]["n_apples"] == 0:
         notes.append("No apple ID was seen in two or more frames: per-apple consistency needs tracked IDs.")
     # Precision bound at the median apple size, for the consistency plot and the accuracy plot.
     gt_r = table["gt_radius_m"]
