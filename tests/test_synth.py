@@ -179,7 +179,7 @@ def test_ycb_mesh_scaled_to_apple_sizes():
 
 def test_save_load_roundtrip(tmp_path):
     f = render_frame(5, intrinsics=D435_1280x720.scaled(320, 180))
-    p = save_frame(tmp_path / "a.npz", f)
+    p = save_frame(tmp_path / "a.npz", f, depth_true=True)
     assert p.with_suffix(".png").exists()
     truth = json.loads(p.with_suffix(".json").read_text())
     assert len(truth["apples"]) == len(f.apples)
@@ -189,6 +189,8 @@ def test_save_load_roundtrip(tmp_path):
     np.testing.assert_array_equal(g.masks, f.masks)
     np.testing.assert_array_equal(g.keypoints, f.keypoints)
     assert g.intrinsics == f.intrinsics
+    np.testing.assert_array_equal(g.depth_true_m, f.depth_true_m)
+    assert load_frame(save_frame(tmp_path / "b.npz", f)).depth_true_m is None
     assert [a.apple_id for a in g.apples] == [a.apple_id for a in f.apples]
 
 

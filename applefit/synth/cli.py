@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated apple shapes among sphere, ellipsoid, ycb (default all)")
     parser.add_argument("--leaf-density", type=float, default=1.0, help="multiplier of the number of leaves")
     parser.add_argument("--no-png", action="store_true", help="do not write the .png beside each .npz")
+    parser.add_argument("--depth-true", action="store_true",
+                        help="also store the noise-free depth (float32 m) in each .npz")
     parser.add_argument("--bag", type=Path, metavar="OUT.mcap",
                         help="write a synthetic ROS 2 bag (camera moving along a tree row) instead of frames")
     parser.add_argument("--renderer", default="treerow", choices=("treerow", "spheres"),
@@ -68,19 +70,22 @@ def run(args: argparse.Namespace) -> int:
     shapes = tuple(s.strip() for s in args.shapes.split(",") if s.strip())
     args.out.mkdir(parents=True, exist_ok=True)
     index = []
-    t0 = time.perf_counter()
+    times = []
     for i in range(args.frames):
         seed = args.seed + i
+        t0 = time.perf_counter()
         frame = render_frame(seed, intrinsics=k, distance_range_m=args.distance, shapes=shapes,
                              leaf_density=args.leaf_density)
-        path = save_frame(args.out / f"frame_{i:06d}.npz", frame, png=not args.no_png)
+        path = save_frame(args.out / f"frame_{i:06d}.npz", frame, png=not args.no_png, depth_true=args.depth_true)
+        times.append(time.perf_counter() - t0)
         index.append({"file": path.name, "seed": seed, "apples": len(frame.apples)})
         if sys.stderr.isatty():
             print(f"\r{i + 1}/{args.frames} frames", end="", file=sys.stderr)
     if sys.stderr.isatty():
         print(file=sys.stderr)
-    dt = time.perf_counter() - t0
     (args.out / "index.json").write_text(json.dumps({"size": args.size, "frames": index}, indent=1))
     print(json.dumps({"out": str(args.out), "frames": args.frames, "apples": sum(e["apples"] for e in index),
-                      "seconds_per_frame": round(dt / args.frames, 3)}))
+                      # The first frame also builds the cached textures and loads the YCB scan.
+                      "seconds_first_frame": round(times[0], 3),
+                      "seconds_per_frame_median": round(float(sorted(times)[len(times) // 2]), 3)}))
     return 0

@@ -107,8 +107,12 @@ class Frame:
         }
 
 
-def save_frame(path: str | Path, frame: Frame, *, png: bool = True, truth_json: bool = True) -> Path:
-    """Write ``frame`` to ``path`` (.npz, compressed), plus ``.png`` (RGB) and ``.json`` (ground truth) beside it."""
+def save_frame(path: str | Path, frame: Frame, *, png: bool = True, truth_json: bool = True,
+               depth_true: bool = False) -> Path:
+    """Write ``frame`` to ``path`` (.npz, compressed), plus ``.png`` (RGB) and ``.json`` (ground truth) beside it.
+
+    ``depth_true`` also stores the noise-free float32 depth (about 1 MB more per 640x480 frame).
+    """
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_suffix(".npz")
@@ -135,7 +139,7 @@ def save_frame(path: str | Path, frame: Frame, *, png: bool = True, truth_json: 
         "seed": np.array(frame.seed, dtype=np.int64),
         "depth_scale": np.array(frame.depth_scale),
     }
-    if frame.depth_true_m is not None:
+    if depth_true and frame.depth_true_m is not None:
         arrays["depth_true_m"] = frame.depth_true_m.astype(np.float32)
     np.savez_compressed(path, **arrays)
     if png:
