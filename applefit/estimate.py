@@ -17,12 +17,12 @@ from applefit.camera import CameraIntrinsics
 from applefit.config import from_mapping
 from applefit.errors import InputError
 from applefit.geometry.axis import stem_axis, thesis_theta
-from applefit.geometry.circle import (CircleEstimate, enclosing_circle_px, mask_outline, perspective_circle,
+from applefit.geometry.circle import (CircleEstimate, caliper_circle, enclosing_circle_px, mask_outline, perspective_circle,
                                       thesis_circle)
 from applefit.geometry.cloud import (backproject, depth_gate, depth_to_metres, erode, mask_pixels,
                                      statistical_outliers)
 from applefit.geometry.config import GeometryConfig
-from applefit.geometry.sphere import SphereFit, fit_sphere
+from applefit.geometry.sphere import SphereFit, expected_radius_sigma, fit_sphere
 from applefit.result import AppleEstimate
 
 #: Occlusion-aware inflation of the circle's expected error (see _circle_sigma).
@@ -106,48 +106,77 @@ def _cap_angle_deg(points: np.ndarray, center: np.ndarray) -> float:
     return float(np.percentile(ang, 98))
 
 
-def _circle_sigma(circle: CircleEstimate, *, fill: float, n_eff: float, cfg: GeometryConfig,
-                  focal_px: float) -> float:
-    """Expected 1-sigma radius error of the perspective-correct circle (metres).
+def _silhouette_sigma(circle: CircleEstimate, *, fill: float, n_eff: float, cfg: GeometryConfig,
+                      focal_px: float) -> float:
+    """Expected 1-sigma radius error of a silhouette estimate (circle or caliper), metres.
 
-    Edge term: R = D sin(alpha), alpha from a few extreme outline pixels, each off by about
-    mask_edge_sigma_px. Depth term: D is a median of n_eff independent depth samples. Occlusion
-    term: an enclosing circle of a partly hidden silhouette can be too small; a mask that fills
-    less of its circle than a whole apple does (fill < 0.85) is distrusted in proportion.
+    Edge: R = D sin(alpha) with alpha from a few extreme outline pixels, each off by about
+    mask_edge_sigma_px. Depth: D is a median of n_eff independent depth samples. Shape: real
+    fruit are not spheres (shape_sigma_silhouette of R). Occlusion: a mask that fills less of
+    its enclosing circle than a whole apple (about 0.85) may have lost its extremes.
     """
     d = float(np.linalg.norm(circle.center))
     r = circle.radius_m
     edge = d * cfg.mask_edge_sigma_px / focal_px
     depth = r * cfg.noise.sigma_z_m(d) / d / math.sqrt(max(n_eff, 1.0)) * 1.25
+    shape = cfg.shape_sigma_silhouette * r
     occl = r * max(0.0, _FULL_FILL - fill) * 0.5
-    return math.sqrt(edge * edge + depth * depth + occl * occl)
+    return math.sqrt(edge * edge + depth * depth + shape * shape + occl * occl)
 
 
-def _recommend(out: AppleEstimate, sphere: SphereFit | None, pc: CircleEstimate, pc_sigma: float,
-               border: bool) -> None:
+def _sphere_sigma(sphere: SphereFit, cfg: GeometryConfig, cap_angle_deg: float, expected: float) -> float:
+    """Expected 1-sigma radius error of the sphere fit (metres).
+
+    The larger of the fit's own covariance and ``expected`` (the spread a fit would have at the
+    silhouette's sphere: range, cap and noise, not the fit's own possibly shrunken solution),
+    plus shape, weak consensus and implausible cap terms.
+    """
+    ls = max(sphere.radius_sigma_m, expected) if np.isfinite(expected) else sphere.radius_sigma_m
+    shape = cfg.shape_sigma_sphere * sphere.radius
+    low_inliers = max(0.0, 0.7 - sphere.inlier_ratio) * sphere.radius  # a poor consensus is distrusted
+    # A camera sees less than a hemisphere: a fitted cap wider than 90 degrees means the sphere
+    # shrank into the noise.
+    too_wide = max(0.0, (cap_angle_deg - 90.0) / 30.0) * sphere.radius if np.isfinite(cap_angle_deg) else 0.0
+    return math.sqrt(ls * ls + shape * shape + low_inliers**2 + too_wide**2)
+
+
+def _recommend(out: AppleEstimate, sphere: SphereFit | None, sil: CircleEstimate, sil_name: str,
+               sil_sigma: float, border: bool, cfg: GeometryConfig, expected: float) -> None:
+    """Inverse-variance weighting of the sphere fit and the silhouette estimate (caliper or circle)."""
     s_ok = sphere is not None and sphere.ok and np.isfinite(sphere.radius_sigma_m)
-    c_ok = np.isfinite(pc.radius_m) and not border
+    c_ok = np.isfinite(sil.radius_m) and np.isfinite(sil_sigma) and not border
+    s_sig = _sphere_sigma(sphere, cfg, out.cap_angle_deg, expected) if s_ok else math.nan
+    if s_ok:
+        out.sphere_radius_sigma = s_sig
+    if s_ok and c_ok and sphere.status != "ok":
+        # A sphere held at the prior's bound is a constraint, not a measurement: the silhouette decides.
+        out.center, out.radius, out.radius_sigma = sil.center.copy(), sil.radius_m, sil_sigma
+        out.method = sil_name
+        out.method_reason = (f"sphere fit wanted {sphere.unconstrained_radius_m * 1e3:.1f} mm, outside the prior "
+                             f"({sphere.status}); {sil_name} {sil.radius_m * 1e3:.1f}+-{sil_sigma * 1e3:.1f} mm")
+        return
     if s_ok and c_ok:
-        s_sig = max(sphere.radius_sigma_m, 1e-5)
-        ws, wc = 1.0 / s_sig**2, 1.0 / max(pc_sigma, 1e-5) ** 2
+        ws, wc = 1.0 / max(s_sig, 1e-5) ** 2, 1.0 / max(sil_sigma, 1e-5) ** 2
         w = ws / (ws + wc)
-        out.center = w * sphere.center + (1 - w) * pc.center
-        out.radius = float(w * sphere.radius + (1 - w) * pc.radius_m)
-        out.radius_sigma = float(1.0 / math.sqrt(ws + wc))
+        out.center = w * sphere.center + (1 - w) * sil.center
+        out.radius = float(w * sphere.radius + (1 - w) * sil.radius_m)
+        # The two share the fruit's shape error: do not claim the independent-errors gain for that part.
+        shape = min(cfg.shape_sigma_silhouette, cfg.shape_sigma_sphere) * out.radius
+        out.radius_sigma = float(math.sqrt(1.0 / (ws + wc) + shape * shape * 0.5))
         out.method = "weighted"
-        gap = abs(sphere.radius - pc.radius_m) / math.sqrt(s_sig**2 + pc_sigma**2)
-        out.method_reason = (f"inverse-variance: sphere {sphere.radius * 1e3:.1f}+-{s_sig * 1e3:.1f} mm "
+        gap = abs(sphere.radius - sil.radius_m) / math.sqrt(s_sig**2 + sil_sigma**2)
+        out.method_reason = (f"inverse variance: sphere {sphere.radius * 1e3:.1f}+-{s_sig * 1e3:.1f} mm "
                              f"(cap {out.cap_angle_deg:.0f} deg, inliers {sphere.inlier_ratio:.2f}), "
-                             f"perspective circle {pc.radius_m * 1e3:.1f}+-{pc_sigma * 1e3:.1f} mm; "
-                             f"sphere weight {w:.2f}; disagreement {gap:.1f} sigma")
+                             f"{sil_name} {sil.radius_m * 1e3:.1f}+-{sil_sigma * 1e3:.1f} mm; "
+                             f"sphere weight {w:.2f}; they differ by {gap:.1f} sigma")
     elif s_ok:
-        out.center, out.radius, out.radius_sigma = sphere.center.copy(), sphere.radius, sphere.radius_sigma_m
+        out.center, out.radius, out.radius_sigma = sphere.center.copy(), sphere.radius, s_sig
         out.method = "sphere"
-        out.method_reason = ("mask touches the image border: its circle is truncated" if border
-                             else "no perspective circle")
+        out.method_reason = ("mask touches the image border: its silhouette is truncated" if border
+                             else "no silhouette estimate")
     elif c_ok:
-        out.center, out.radius, out.radius_sigma = pc.center.copy(), pc.radius_m, pc_sigma
-        out.method = "circle_pc"
+        out.center, out.radius, out.radius_sigma = sil.center.copy(), sil.radius_m, sil_sigma
+        out.method = sil_name
         out.method_reason = "no sphere fit: " + (sphere.status if sphere is not None else "too few depth points")
 
 
@@ -192,8 +221,24 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
     n_eff = max(len(pts) / cfg.noise_correlation_px, 1.0)
     pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=cfg.circle_edge_px)
     out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
-    pc_sigma = (_circle_sigma(pc, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx)
-                if np.isfinite(pc.radius_m) else math.nan)
+    sil, sil_name = pc, "circle_pc"
+    if np.isfinite(pc.radius_m):
+        cone = pc.center / np.linalg.norm(pc.center)
+        stem = None
+        if kp is not None:
+            stem, _, _, _ = stem_axis(kp, k, pc.center, pc.radius_m)
+            out.caliper_axis_source = "keypoints" if stem is not None else "none"
+        if stem is None and cfg.assume_stem_up:
+            stem, out.caliper_axis_source = np.array([0.0, -1.0, 0.0]), "assumed_up"
+        if stem is not None:
+            cal = caliper_circle(outline, pts, k, cone_axis=cone, stem_axis=stem, edge_px=cfg.caliper_edge_px)
+            out.caliper_center, out.caliper_radius = cal.center, cal.radius_m
+            if np.isfinite(cal.radius_m):
+                sil, sil_name = cal, "caliper"
+            else:
+                out.caliper_axis_source = "none"
+    sil_sigma = (_silhouette_sigma(sil, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx)
+                 if np.isfinite(sil.radius_m) else math.nan)
 
     sphere: SphereFit | None = None
     if len(pts) >= cfg.min_points:
@@ -206,16 +251,23 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
                             inlier_threshold_m=threshold, max_trials=cfg.ransac_max_trials,
                             stop_probability=cfg.ransac_stop_probability, batch_size=cfg.ransac_batch,
                             refine_iterations=cfg.refine_iterations, max_ransac_points=cfg.max_points,
-                            residual=cfg.residual, covariance_inflation=len(fit_pts) / n_eff, rng=rng)
+                            residual=cfg.residual, covariance_inflation=len(fit_pts) / n_eff,
+                            noise_sigma_m=noise.sigma_z_m(z_med), rng=rng)
         if sphere.ok:
             out.sphere_center, out.sphere_radius = sphere.center.copy(), sphere.radius
-            out.sphere_radius_sigma, out.sphere_rms_m = sphere.radius_sigma_m, sphere.rms_m
+            out.sphere_rms_m = sphere.rms_m
             out.inlier_ratio = sphere.inlier_ratio
             out.cap_angle_deg = _cap_angle_deg(fit_pts[sphere.inliers], sphere.center)
             out.disagreement_m = sphere.radius - thesis.radius_m
         out.sphere_status = sphere.status
 
-    _recommend(out, sphere, pc, pc_sigma, out.touches_border)
+    expected = math.nan
+    if sphere is not None and sphere.ok and np.isfinite(sil.radius_m):
+        # How precise a sphere fit can be here, judged at the silhouette's sphere (not the fit's own).
+        expected = expected_radius_sigma(fit_pts, np.concatenate([sil.center, [sil.radius_m]]),
+                                         noise_sigma_m=noise.sigma_z_m(z_med),
+                                         covariance_inflation=len(fit_pts) / n_eff)
+    _recommend(out, sphere, sil, sil_name, sil_sigma, out.touches_border, cfg, expected)
     if sphere is None:
         out.status = "too_few_points"
     elif not sphere.ok:

@@ -50,6 +50,11 @@ class AppleEstimate:
     circle_pc_center: np.ndarray = field(default_factory=_nan3)
     circle_pc_radius: float = float("nan")
     circle_px: tuple[float, float, float] = (float("nan"),) * 3  # u, v, radius in pixels
+    # Caliper circle: the silhouette's width across the stem axis (perspective-correct);
+    # caliper_axis_source says where that axis came from ("keypoints", "assumed_up" or "none").
+    caliper_center: np.ndarray = field(default_factory=_nan3)
+    caliper_radius: float = float("nan")
+    caliper_axis_source: str = "none"
     # sphere_radius - circle_radius, metres.
     disagreement_m: float = float("nan")
     # 3D stem axis (unit vector base -> stem) and the thesis 2D angle.

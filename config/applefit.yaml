@@ -26,9 +26,13 @@ geometry:
   sigma_disparity_px: 0.08     # D435 depth noise: sigma_z = z^2 sigma_d / (f B)
   baseline_m: 0.050
   depth_focal_px: 424.0
-  noise_correlation_px: 25.0   # pixels per independent depth sample (for honest sigmas)
+  noise_correlation_px: 50.0   # pixels per independent depth sample (for honest sigmas)
   mask_edge_sigma_px: 0.5      # 1-sigma error of the mask outline, pixels
   circle_edge_px: 0.0          # widen the silhouette cone by this many pixels
+  assume_stem_up: true         # no visible keypoints: caliper across image-up (apples hang stem-up)
+  caliper_edge_px: 0.33        # widen the caliper half-width by this many pixels
+  shape_sigma_silhouette: 0.035  # shape term of the expected radius error (fraction of R): silhouette
+  shape_sigma_sphere: 0.09     # ... and sphere fit (measured with applefit bench accuracy)
   seed: 0
 
 tracker:

@@ -72,7 +72,8 @@ def test_noisy_sphere_and_uncertainty():
         errs.append(est.radius - radius)
         sig.append(est.radius_sigma)
     assert np.mean(np.abs(errs)) < 1e-3  # < 2 mm diameter MAE at 0.8 m
-    assert 0.3 < np.sqrt(np.mean(np.square(errs))) / np.mean(sig) < 3.0  # sigma is honest within x3
+    # sigma includes the shape term of real fruit, so a perfect sphere sits well inside it
+    assert np.all(np.abs(errs) < 2 * np.array(sig)) and 0 < np.mean(sig) < 3e-3
 
 
 def test_outliers_in_front_and_behind_are_rejected():
@@ -211,4 +212,47 @@ def test_options_reach_the_fit():
     depth, mask = scene([0, 0, 0.7], 0.04)
     (e,) = estimate_apples(depth, K, [mask], radius_max_m=0.035)
     assert e.sphere_status == "radius_at_max" and e.sphere_radius == pytest.approx(0.035)
-    assert e.method == "weighted" and e.radius > 0.0385  # the weak clamped sphere barely counts
+    # a sphere held at the bound is a constraint, not a measurement: the silhouette decides
+    assert e.method == "caliper" and "outside the prior" in e.method_reason
+    assert e.radius == pytest.approx(0.04, abs=5e-4)
+
+
+def _spheroid_depth(center, axis, across_m, along_m):
+    """Depth Z of a spheroid (body of revolution about ``axis``), NaN where rays miss."""
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(float)
+    d = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], axis=-1)
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    m = np.eye(3) / across_m**2 + np.outer(a, a) * (1 / along_m**2 - 1 / across_m**2)
+    c = np.asarray(center, float)
+    qa = np.einsum("...i,ij,...j->...", d, m, d)
+    qb = d @ (m @ c)
+    disc = qb * qb - qa * (c @ m @ c - 1)
+    z = (qb - np.sqrt(np.maximum(disc, 0))) / qa
+    z[disc < 0] = np.nan
+    return z
+
+
+def test_caliper_reads_the_width_across_the_stem_axis():
+    """A tall fruit (height 1.15 x width): the enclosing circle takes the height, the caliper the width."""
+    center, width = np.array([0.03, 0.02, 0.6]), 0.038
+    for axis in ([0.0, -1.0, 0.0], [0.5, -0.8, -0.3]):
+        axis = np.asarray(axis) / np.linalg.norm(axis)
+        z = _spheroid_depth(center, axis, width, 1.15 * width)
+        mask = np.isfinite(z)
+        depth = np.where(mask, np.round(np.nan_to_num(z) * 1000), 0).astype(np.uint16)
+        kp = sphere_keypoints(K, center, width, axis)
+        kp[:, 2] = [1.0, 0.0, 0.0]  # stem only: enough for the axis
+        (est,) = estimate_apples(depth, K, [mask], keypoints=kp[None])
+        assert est.caliper_axis_source == "keypoints"
+        assert est.circle_pc_radius > 1.08 * width  # the silhouette's largest extent is the height
+        assert est.caliper_radius == pytest.approx(width, rel=0.02)
+        assert est.radius == pytest.approx(width, rel=0.03)
+    # without keypoints an upright fruit is assumed
+    z = _spheroid_depth(center, [0, -1, 0], width, 1.15 * width)
+    mask = np.isfinite(z)
+    depth = np.where(mask, np.round(np.nan_to_num(z) * 1000), 0).astype(np.uint16)
+    (est,) = estimate_apples(depth, K, [mask])
+    assert est.caliper_axis_source == "assumed_up"
+    assert est.caliper_radius == pytest.approx(width, rel=0.02)
+    (est,) = estimate_apples(depth, K, [mask], assume_stem_up=False)
+    assert est.caliper_axis_source == "none" and math.isnan(est.caliper_radius)

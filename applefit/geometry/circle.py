@@ -122,16 +122,65 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
     if len(outline_px) == 0 or len(points_m) == 0:
         return CircleEstimate()
     axis, alpha = tangent_cone(outline_px, intrinsics, start_px=start_px, edge_px=edge_px)
-    t = np.linalg.norm(points_m, axis=1)
-    cos_b = np.clip(points_m @ axis / t, -1.0, 1.0)
-    sin2_b = 1.0 - cos_b * cos_b
     sin_a = math.sin(alpha)
-    g = cos_b - np.sqrt(np.maximum(sin_a * sin_a - sin2_b, 0.0))
-    ok = g > 1e-6
-    if not ok.any():
+    dist = _distance_from_depths(points_m, axis, sin_a)
+    if not np.isfinite(dist):
         return CircleEstimate()
-    dist = float(np.median(t[ok] / g[ok]))
     center = dist * axis
     u, v = intrinsics.project(center)
     return CircleEstimate(center=center, radius_m=dist * sin_a, u_px=float(u), v_px=float(v),
                           radius_px=float(math.tan(alpha) * intrinsics.fx), depth_m=float(center[2]))
+
+
+def _distance_from_depths(points_m: np.ndarray, axis: np.ndarray, sin_a: float) -> float:
+    """Center distance D at which a sphere tangent to the cone (axis, half-angle asin(sin_a)) meets the depths."""
+    t = np.linalg.norm(points_m, axis=1)
+    cos_b = np.clip(points_m @ axis / t, -1.0, 1.0)
+    g = cos_b - np.sqrt(np.maximum(sin_a * sin_a - (1.0 - cos_b * cos_b), 0.0))
+    ok = g > 1e-6
+    return float(np.median(t[ok] / g[ok])) if ok.any() else math.nan
+
+
+def caliper_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics: CameraIntrinsics, *,
+                   cone_axis: np.ndarray, stem_axis: np.ndarray, min_tilt_deg: float = 20.0,
+                   edge_px: float = 0.5) -> CircleEstimate:
+    """Radius as a caliper reads it: the silhouette's width across the stem axis, perspective-correct.
+
+    For a fruit that is (nearly) a body of revolution, the silhouette's extent along
+    u = axis x view ray is exactly the equatorial diameter, whatever the tilt, while the
+    minimum enclosing circle also takes in shoulders and height. Measured in the virtual
+    camera looking along ``cone_axis`` (the cone of :func:`tangent_cone`), so perspective
+    does not stretch it. Returns an empty estimate when the stem axis is within
+    ``min_tilt_deg`` of the viewing ray (then the silhouette is the equator itself and the
+    enclosing circle is the caliper).
+    """
+    a = np.asarray(stem_axis, float)
+    u = np.cross(a / np.linalg.norm(a), cone_axis)
+    if len(outline_px) == 0 or len(points_m) == 0 or np.linalg.norm(u) < math.sin(math.radians(min_tilt_deg)):
+        return CircleEstimate()
+    u /= np.linalg.norm(u)
+    k = intrinsics
+    rays = np.column_stack([(outline_px[:, 0] - k.cx) / k.fx, (outline_px[:, 1] - k.cy) / k.fy,
+                            np.ones(len(outline_px))])
+    rot = _basis(cone_axis)
+    q = rays @ rot.T
+    g = q[:, :2] / q[:, 2:3]
+    ug = (rot @ u)[:2]
+    ug /= np.linalg.norm(ug)
+    # Half-widths on either side of the cone axis (the fruit's middle); the larger one survives
+    # a leaf hiding the other side.
+    proj = g @ ug
+    half = max(float(proj.max()), float(-proj.min()), 0.0)
+    # The extreme pixel center along a fixed direction lies on average half a pixel inside the
+    # silhouette (the enclosing circle, a maximum over all directions, does not lose that).
+    cos_off = float(cone_axis[2])
+    half += edge_px / k.fx * cos_off * cos_off
+    axis = np.asarray(cone_axis, float)
+    sin_a = half / math.sqrt(1.0 + half * half)
+    dist = _distance_from_depths(points_m, axis, sin_a)
+    if not np.isfinite(dist):
+        return CircleEstimate()
+    center = dist * axis
+    uu, vv = intrinsics.project(center)
+    return CircleEstimate(center=center, radius_m=dist * sin_a, u_px=float(uu), v_px=float(vv),
+                          radius_px=half * k.fx, depth_m=float(center[2]))

@@ -49,12 +49,23 @@ class GeometryConfig:
     depth_focal_px: float = 424.0
     # Depth noise is spatially correlated: about one independent sample per this many pixels
     # (used only to turn least-squares covariances into honest 1-sigma values).
-    noise_correlation_px: float = 25.0
+    noise_correlation_px: float = 50.0
     # 1-sigma error of a mask's boundary in pixels (segmentation + rasterisation).
     mask_edge_sigma_px: float = 0.5
     # The perspective-correct circle widens the cone by this many pixels: outline pixel
     # centers lie inside the true silhouette.
     circle_edge_px: float = 0.0
+    # Without visible keypoints, take the stem axis as image-up for the caliper circle (apples
+    # hang stem-up; the thesis's theta is measured from that vertical too).
+    assume_stem_up: bool = True
+    # The caliper circle widens the half-width by this many pixels (the extreme pixel center
+    # along one direction lies inside the silhouette).
+    caliper_edge_px: float = 0.33
+    # Shape term of the expected radius error, as a fraction of the radius: fruit are not
+    # spheres. Measured on the synthetic mix (spheres, ellipsoids, YCB scan) with
+    # `applefit bench accuracy`: the silhouette (caliper) and the sphere fit.
+    shape_sigma_silhouette: float = 0.035
+    shape_sigma_sphere: float = 0.09
     # Random seed of the RANSAC sampling (results are deterministic).
     seed: int = 0
 

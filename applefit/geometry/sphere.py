@@ -204,6 +204,27 @@ class _Residuals:
         return x, inv, res
 
 
+def expected_radius_sigma(points: np.ndarray, params: np.ndarray, *, noise_sigma_m: float,
+                          covariance_inflation: float = 1.0, camera: np.ndarray | None = None) -> float:
+    """1-sigma radius error a ray least-squares fit would have on these rays if the sphere were ``params``.
+
+    The Cramer-Rao-like spread sqrt([(J^T J)^-1]_rr) * sigma_z at the given geometry (range and
+    visible cap), independent of what a fit on noisy data returned.
+    """
+    pts = np.asarray(points, float)
+    if len(pts) < 4 or not np.all(np.isfinite(params)):
+        return math.nan
+    origin = pts.mean(axis=0)
+    cam = (np.zeros(3) if camera is None else np.asarray(camera, float)) - origin
+    local = np.concatenate([params[:3] - origin, params[3:4]])
+    _, jac = _Residuals(pts - origin, "ray", cam).function(None, None)(local)
+    try:
+        inv = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return math.nan
+    return float(math.sqrt(max(inv[3, 3], 0.0) * covariance_inflation) * noise_sigma_m)
+
+
 def refine_sphere(points: np.ndarray, params: np.ndarray, *, iterations: int = 15,
                   fixed_radius: float | None = None, residual: str = "ray",
                   camera: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
@@ -286,7 +307,7 @@ def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: 
                inlier_threshold_m: float = 0.003, max_trials: int = 1000, stop_probability: float = 0.999,
                batch_size: int = 32, refine_iterations: int = 15, max_ransac_points: int = 2000,
                residual: str = "ray", camera: np.ndarray | None = None, covariance_inflation: float = 1.0,
-               rng: np.random.Generator | int | None = 0) -> SphereFit:
+               noise_sigma_m: float = 0.0, rng: np.random.Generator | int | None = 0) -> SphereFit:
     """Robust sphere fit of ``points`` (N, 3), metres, camera frame, with a radius prior.
 
     RANSAC (4-point spheres within the prior) on at most ``max_ransac_points`` points finds
@@ -294,7 +315,9 @@ def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: 
     :func:`refine_sphere`); if the radius then leaves the prior, the center is refit with the
     radius at the violated bound (status "radius_at_min"/"radius_at_max").
     ``covariance_inflation`` multiplies the least-squares variance: spatially correlated depth
-    noise makes neighbouring points far from independent.
+    noise makes neighbouring points far from independent. ``noise_sigma_m``, the expected
+    per-point error, floors the residual spread in the covariance: a fit that absorbed the noise
+    (small residuals, wrong sphere) must not look precise.
     """
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4:
@@ -337,7 +360,8 @@ def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: 
     sigma_r = float("nan")
     if inv is not None and np.all(np.isfinite(params)):
         dof = max(len(res) - 4, 1)
-        sigma_r = float(np.sqrt(max(inv[3, 3], 0.0) * (res @ res) / dof * covariance_inflation))
+        spread = max(float(res @ res) / dof, noise_sigma_m * noise_sigma_m)
+        sigma_r = float(np.sqrt(max(inv[3, 3], 0.0) * spread * covariance_inflation))
     if not np.all(np.isfinite(params)) or not radius_min_m <= params[3] <= radius_max_m:
         # The prior holds after refinement too: refit the center with the radius at the violated bound.
         bound = radius_max_m if params[3] > radius_max_m else radius_min_m
