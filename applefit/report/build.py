@@ -168,6 +168,7 @@ def build_report(
     intrinsics: CameraIntrinsics | None = None,
     noise: DepthNoiseModel | None = None,
     correlation_length_px: float = D435_CORRELATION_LENGTH_PX,
+    only_ok: bool = False,
 ) -> ReportResult:
     """Write ``report.html`` (self-contained) and ``report.json`` (the same numbers) into ``out_dir``.
 
@@ -179,6 +180,8 @@ def build_report(
     topic, matched per frame by nearest centre); ``gt_*`` columns already in the
     run are used otherwise.
     ``intrinsics``/``noise``/``correlation_length_px`` set the Cramer-Rao bound.
+    ``only_ok`` keeps only rows whose status is "ok" (by default every row counts
+    where a method has a value).
 
     Unreadable inputs do not raise: the page and ``ReportResult.problems`` say
     what is missing. Only an unwritable ``out_dir`` raises :class:`InputError`.
@@ -187,8 +190,10 @@ def build_report(
     problems: list[str] = []
     table, source = _read(run_csv, problems)
     table, truth_info = _with_truth(table, ground_truth, ground_truth_key, problems)
+    table, notes = _filter_ok(table, only_ok)
     summary = summarize(table, title=title, source=source, band_cm=reference_band_cm,
-                        crb=_crb(intrinsics, noise, correlation_length_px), truth_info=truth_info, notes=problems)
+                        crb=_crb(intrinsics, noise, correlation_length_px), truth_info=truth_info,
+                        notes=problems + notes)
     summary["generated"] = _now()
     summary["problems"] = problems
     page = html_page.render([("run", summary)], _figures(table, summary), title=title, generated=summary["generated"])
@@ -207,6 +212,7 @@ def build_comparison(
     intrinsics: CameraIntrinsics | None = None,
     noise: DepthNoiseModel | None = None,
     correlation_length_px: float = D435_CORRELATION_LENGTH_PX,
+    only_ok: bool = False,
 ) -> ReportResult:
     """The same tables for several runs side by side: ``compare.html`` and ``compare.json`` in ``out_dir``.
 
@@ -225,8 +231,9 @@ def build_comparison(
         own: list[str] = []
         table, source = _read(run, own)
         table, truth_info = _with_truth(table, ground_truth, ground_truth_key, own)
+        table, notes = _filter_ok(table, only_ok)
         s = summarize(table, title=f"{title}: {label}", source=source, band_cm=reference_band_cm, crb=crb,
-                      truth_info=truth_info, notes=own)
+                      truth_info=truth_info, notes=own + notes)
         s["problems"] = own
         problems += [f"{label}: {p}" for p in own]
         labelled.append((label, s))
@@ -242,6 +249,17 @@ def build_comparison(
     page = html_page.render(labelled, figures, title=title, generated=summary["generated"])
     html_path, json_path = _write(Path(out_dir), "compare", page, summary)
     return ReportResult(html_path, json_path, summary, problems)
+
+
+def _filter_ok(table: ApplesTable, only_ok: bool) -> tuple[ApplesTable, list[str]]:
+    if not only_ok or len(table) == 0:
+        return table, []
+    keep = table["status"] == "ok"
+    dropped = int((~keep).sum())
+    if not dropped:
+        return table, []
+    return table.select(keep), [f"{dropped} of {len(table)} rows with a status other than 'ok' were left out "
+                                "(--only-ok)."]
 
 
 def _check_band(band: tuple[float, float] | None) -> None:

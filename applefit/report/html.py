@@ -239,9 +239,10 @@ def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated:
         parts.append("<p>Diameter error = estimated diameter - true diameter (caliper: the largest diameter "
                      "perpendicular to the axis). The 'limit' column is the RMS over the bin's apples of the best "
                      "1-sigma diameter precision a fit can reach with this camera's depth noise and the cap of the "
-                     "apple that is visible (Cramer-Rao bound; see the end of the page). An RMSE near it means the "
-                     "method is as good as the depth data allow; far above it, the method (or a bias) is the "
-                     "limit.</p>")
+                     "apple that is visible (Cramer-Rao bound; see the end of the page). It bounds estimates made from "
+                     "the depth points alone (the sphere fit): an RMSE near it means the fit is as good as the depth "
+                     "data allow. The circle methods measure the mask outline in the color image, another source of "
+                     "information, so they can beat it (and a biased estimate is not bound by it either).</p>")
         parts.append("<h3>All apples with ground truth</h3>")
         parts.append(metric_table(runs, [("", m.key, lambda s, k=m.key: (s.get("accuracy") or {}).get("all", {}).get(k))
                                          for m in METHODS], ERROR_METRICS))

@@ -86,7 +86,7 @@ def error_vs_distance(table: ApplesTable, summary: dict[str, Any]) -> str | None
     r_cm = 200.0 * curve["radius_m"]
     length = summary["crb_model"]["correlation_length_px"]
     ax.plot(curve["range_m"], curve["diameter_sigma_mm"], "--", color=CRB_COLOR,
-            label=f"precision limit, fully visible {r_cm:.1f} cm apple, noise correlation {length:.1f} px")
+            label=f"depth-only precision limit, fully visible {r_cm:.1f} cm apple, noise corr. {length:.1f} px")
     ax.plot(curve["range_m"], curve["diameter_sigma_mm_half_visible"], ":", color=CRB_COLOR,
             label="precision limit, 50 % visible")
     if length > 0 and "diameter_sigma_mm_independent" in curve:
