@@ -156,12 +156,13 @@ def test_cramer_rao_numbers(truth_report) -> None:
 
 def test_ground_truth_csv_by_id(tmp_path: Path) -> None:
     k = make_run(tmp_path / "apples.csv", with_truth=False)
-    assert not build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r0").summary["has_ground_truth"]
+    assert not build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r0", plots=False).summary["has_ground_truth"]
     # Caliper diameters (mm) for apples 1..10 only.
     ids = np.arange(1, 11)
     gt_mm = np.array([2000.0 * k["gt"][k["id"] == i][0] for i in ids])
     (tmp_path / "calipers.csv").write_text("apple_id,diameter_mm\n" + "".join(f"{i},{d:.4f}\n" for i, d in zip(ids, gt_mm)))
-    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r1", ground_truth=tmp_path / "calipers.csv")
+    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r1", ground_truth=tmp_path / "calipers.csv",
+                          plots=False)
     s = result.summary
     sel = k["id"] <= 10
     lookup = dict(zip(ids.tolist(), gt_mm.tolist()))
@@ -174,7 +175,8 @@ def test_ground_truth_csv_by_id(tmp_path: Path) -> None:
 
 def test_without_truth_shows_agreement_and_says_so(tmp_path: Path) -> None:
     make_run(tmp_path / "apples.csv", with_truth=False)
-    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r", reference_band_cm=(7.0, 8.0))
+    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r", reference_band_cm=(7.0, 8.0),
+                          plots=False)
     s = result.summary
     assert result.ok and s["accuracy"] is None and not s["has_ground_truth"]
     assert any("No ground truth" in n for n in s["notes"])
@@ -190,7 +192,7 @@ def test_without_truth_shows_agreement_and_says_so(tmp_path: Path) -> None:
 ])
 def test_bad_input_gives_a_report_that_says_what_is_missing(tmp_path: Path, content: str, expect: str) -> None:
     (tmp_path / "apples.csv").write_text(content)
-    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r")
+    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r", plots=False)
     assert not result.ok and expect in result.problems[0]
     page = result.html_path.read_text()
     assert "could not be read" in page and expect in page
@@ -200,12 +202,13 @@ def test_bad_input_gives_a_report_that_says_what_is_missing(tmp_path: Path, cont
 def test_zero_apples_and_unmatched_truth(tmp_path: Path) -> None:
     with ResultsCsvWriter(tmp_path / "apples.csv"):
         pass
-    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r")
+    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r", plots=False)
     assert result.ok and result.summary["input"]["rows"] == 0
     assert "no apples" in result.html_path.read_text()
     make_run(tmp_path / "b.csv", with_truth=False)
     (tmp_path / "gt.csv").write_text("ID,diameter_cm\n900,7.5\n901,7.1\n")
-    result = build_report(tmp_path / "b.csv", out_dir=tmp_path / "r2", ground_truth=tmp_path / "gt.csv")
+    result = build_report(tmp_path / "b.csv", out_dir=tmp_path / "r2", ground_truth=tmp_path / "gt.csv",
+                          plots=False)
     assert not result.summary["has_ground_truth"]
     assert "matched no apple" in result.html_path.read_text()
     assert "900, 901" in " ".join(result.summary["notes"])
@@ -215,8 +218,8 @@ def test_compare_puts_runs_side_by_side(tmp_path: Path) -> None:
     make_run(tmp_path / "a.csv", seed=1, circle_bias_m=-0.002)
     make_run(tmp_path / "b.csv", seed=2, circle_bias_m=-0.006)
     result = build_comparison([("D435 640x480", tmp_path / "a.csv"), ("other params", tmp_path / "b.csv")],
-                              out_dir=tmp_path / "cmp")
-    a = build_report(tmp_path / "a.csv", out_dir=tmp_path / "ra").summary
+                              out_dir=tmp_path / "cmp", plots=False)
+    a = build_report(tmp_path / "a.csv", out_dir=tmp_path / "ra", plots=False).summary
     runs = result.summary["runs"]
     assert [r["label"] for r in runs] == ["D435 640x480", "other params"]
     assert runs[0]["summary"]["accuracy"]["all"]["circle"] == a["accuracy"]["all"]["circle"]
@@ -241,7 +244,7 @@ def test_cli(tmp_path: Path) -> None:
     assert str(tmp_path / "run" / "report" / "report.html") in out and "diameter MAE mm" in out
     make_run(tmp_path / "b.csv", seed=3)
     code, _, _ = _cli("report", "--compare", str(tmp_path / "run" / "apples.csv"), str(tmp_path / "b.csv"),
-                      "--out", str(tmp_path / "cmp"), "--no-band")
+                      "--out", str(tmp_path / "cmp"), "--no-band", "--no-plots")
     assert code == 0 and (tmp_path / "cmp" / "compare.html").exists()
     (tmp_path / "bad.csv").write_text("")
     code, _, err = _cli("report", str(tmp_path / "bad.csv"), "--out", str(tmp_path / "bad"))
@@ -269,7 +272,7 @@ def test_report_of_a_synthetic_run_through_the_real_pipeline(tmp_path: Path) -> 
                 sphere.append(a.sphere_radius)
                 truth_r.append(g.radius)
                 dist.append(float(g.center[2]))
-    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "report")
+    result = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "report", plots=False)
     s = result.summary
     assert result.ok and s["has_ground_truth"] and s["input"]["rows"] == len(truth_r) > 0
     for key, est_r in (("circle", circle), ("sphere", sphere)):
@@ -291,8 +294,9 @@ def test_report_from_results_mcap_with_truth_from_the_input_bag(tmp_path: Path) 
     bag = tmp_path / "row.mcap"
     write_synthetic_bag(bag, frames=6, fps=15, seed=5)
     assert _cli("run", str(bag), "--out", str(tmp_path / "run"), "--masks", "gt", "--quiet", "--no-images")[0] == 0
-    from_csv = build_report(tmp_path / "run" / "apples.csv", out_dir=tmp_path / "r_csv").summary
-    result = build_report(tmp_path / "run" / "results.mcap", out_dir=tmp_path / "r_mcap", ground_truth=bag)
+    from_csv = build_report(tmp_path / "run" / "apples.csv", out_dir=tmp_path / "r_csv", plots=False).summary
+    result = build_report(tmp_path / "run" / "results.mcap", out_dir=tmp_path / "r_mcap", ground_truth=bag,
+                          plots=False)
     s = result.summary
     assert result.ok and s["input"]["rows"] == from_csv["input"]["rows"] > 0
     assert s["ground_truth"]["n_matched_rows"] == s["input"]["rows"]  # every apple matched to its truth
@@ -302,7 +306,7 @@ def test_report_from_results_mcap_with_truth_from_the_input_bag(tmp_path: Path) 
     assert s["overview"]["circle_pc"]["n"] == 0  # not carried by AppleArray: said so
     assert any("Perspective-correct circle" in n for n in s["notes"])
     # The input bag is not a results bag: a clear problem, and a page saying so.
-    bad = build_report(bag, out_dir=tmp_path / "r_bad")
+    bad = build_report(bag, out_dir=tmp_path / "r_bad", plots=False)
     assert not bad.ok and "no applefit_msgs/msg/AppleArray" in bad.problems[0]
 
 
@@ -317,7 +321,7 @@ def test_independent_frames_get_no_consistency(tmp_path: Path) -> None:
                              radius_m=r, sphere_radius_m=r, circle_radius_m=r, gt_radius_m=r + 0.001))
     with ResultsCsvWriter(tmp_path / "apples.csv") as w:
         w.write_frame(rows)
-    s = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r").summary
+    s = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r", plots=False).summary
     assert not s["ids_following_apples"] and s["consistency"]["sphere"]["n_apples"] == 0
     assert any("refer to different true apples" in n for n in s["notes"])
     assert s["accuracy"]["all"]["sphere"]["bias_mm"] == pytest.approx(-2.0)

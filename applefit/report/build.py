@@ -12,7 +12,7 @@ from applefit.camera import D435_640x480, CameraIntrinsics
 from applefit.errors import AppleFitError, InputError
 from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
 from applefit.report import html as html_page
-from applefit.report import plots
+from applefit.report import plots as plot_fns
 from applefit.report.metrics import METHODS
 from applefit.report.bounds import D435_CORRELATION_LENGTH_PX
 from applefit.report.summary import AGREEMENT_PAIRS, CrbModel, jsonable, summarize
@@ -126,14 +126,14 @@ def _with_truth(table: ApplesTable, ground_truth: str | Path | GroundTruth | Non
 
 def _figures(table: ApplesTable, summary: dict[str, Any]) -> dict[str, str | None]:
     return {
-        "diameters": plots.diameter_distributions(table, summary),
-        "error_distance": plots.error_vs_distance(table, summary),
-        "error_visibility": plots.error_vs_visibility(table, summary),
-        "ba_truth": plots.bland_altman_truth(table, summary),
-        "cdf": plots.abs_error_cdf(table, summary),
-        "axis": plots.axis_error(table, summary),
-        "ba_methods": plots.bland_altman_methods(table, AGREEMENT_PAIRS[:2]),
-        "consistency": plots.consistency(table, summary),
+        "diameters": plot_fns.diameter_distributions(table, summary),
+        "error_distance": plot_fns.error_vs_distance(table, summary),
+        "error_visibility": plot_fns.error_vs_visibility(table, summary),
+        "ba_truth": plot_fns.bland_altman_truth(table, summary),
+        "cdf": plot_fns.abs_error_cdf(table, summary),
+        "axis": plot_fns.axis_error(table, summary),
+        "ba_methods": plot_fns.bland_altman_methods(table, AGREEMENT_PAIRS[:2]),
+        "consistency": plot_fns.consistency(table, summary),
     }
 
 
@@ -169,6 +169,7 @@ def build_report(
     noise: DepthNoiseModel | None = None,
     correlation_length_px: float = D435_CORRELATION_LENGTH_PX,
     only_ok: bool = False,
+    plots: bool = True,
 ) -> ReportResult:
     """Write ``report.html`` (self-contained) and ``report.json`` (the same numbers) into ``out_dir``.
 
@@ -181,7 +182,7 @@ def build_report(
     run are used otherwise.
     ``intrinsics``/``noise``/``correlation_length_px`` set the Cramer-Rao bound.
     ``only_ok`` keeps only rows whose status is "ok" (by default every row counts
-    where a method has a value).
+    where a method has a value). ``plots=False`` writes the tables only (fast).
 
     Unreadable inputs do not raise: the page and ``ReportResult.problems`` say
     what is missing. Only an unwritable ``out_dir`` raises :class:`InputError`.
@@ -196,7 +197,8 @@ def build_report(
                         notes=problems + notes)
     summary["generated"] = _now()
     summary["problems"] = problems
-    page = html_page.render([("run", summary)], _figures(table, summary), title=title, generated=summary["generated"])
+    figures = _figures(table, summary) if plots else None
+    page = html_page.render([("run", summary)], figures, title=title, generated=summary["generated"])
     html_path, json_path = _write(Path(out_dir), "report", page, summary)
     return ReportResult(html_path, json_path, summary, problems)
 
@@ -213,6 +215,7 @@ def build_comparison(
     noise: DepthNoiseModel | None = None,
     correlation_length_px: float = D435_CORRELATION_LENGTH_PX,
     only_ok: bool = False,
+    plots: bool = True,
 ) -> ReportResult:
     """The same tables for several runs side by side: ``compare.html`` and ``compare.json`` in ``out_dir``.
 
@@ -240,10 +243,10 @@ def build_comparison(
         tables.append(table)
     summary: dict[str, Any] = {"title": title, "generated": _now(), "problems": problems,
                                "runs": [{"label": label, "summary": s} for label, s in labelled]}
-    figures: dict[str, str | None] = {
-        "compare": plots.compare_bars(labelled),
-        "compare_rmse": plots.compare_distance_rmse(labelled),
-        "compare_diameters": plots.compare_diameters([(label, t) for (label, _), t in zip(labelled, tables)],
+    figures: dict[str, str | None] | None = None if not plots else {
+        "compare": plot_fns.compare_bars(labelled),
+        "compare_rmse": plot_fns.compare_distance_rmse(labelled),
+        "compare_diameters": plot_fns.compare_diameters([(label, t) for (label, _), t in zip(labelled, tables)],
                                                      reference_band_cm),
     }
     page = html_page.render(labelled, figures, title=title, generated=summary["generated"])

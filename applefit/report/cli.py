@@ -33,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="reference diameter band in cm (default: the thesis's 6.5 8.5)")
     band.add_argument("--no-band", action="store_true", help="no reference band")
     parser.add_argument("--title", default=None, help="page title")
+    parser.add_argument("--no-plots", action="store_true", help="tables only (faster)")
     parser.add_argument("--only-ok", action="store_true",
                         help="keep only rows with status 'ok' (default: every row where a method has a value)")
     parser.add_argument("--camera", choices=sorted(CAMERAS), default="640x480",
@@ -48,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     band = None if args.no_band else tuple(args.band)
     common = dict(ground_truth=args.ground_truth, ground_truth_key=args.gt_key, reference_band_cm=band,
                   intrinsics=CAMERAS[args.camera], correlation_length_px=args.correlation_length_px,
-                  only_ok=args.only_ok)
+                  only_ok=args.only_ok, plots=not args.no_plots)
     if args.compare:
         if args.run is not None:
             runs_in = [args.run, *args.compare]

@@ -194,14 +194,17 @@ def _notes(runs: Runs) -> str:
     return '<div class="notes"><b>What is missing or was left out</b><ul>' + "".join(items) + "</ul></div>"
 
 
-def render(runs: Runs, figures: dict[str, str | None], *, title: str, generated: str) -> str:
+def render(runs: Runs, figures: dict[str, str | None] | None, *, title: str, generated: str) -> str:
     """The HTML page for one run (``len(runs) == 1``) or a comparison.
 
-    Figures missing from ``figures`` are left out; those present but None show why.
+    Figures missing from ``figures`` are left out; those present but None show why;
+    ``figures=None``: a page of tables only.
     """
     multi = len(runs) > 1
+    no_plots = figures is None
+    figures = figures or {}
     # A comparison has no per-run figures: leave their places empty.
-    img: Callable[[str | None, str, str], str] = (lambda uri, alt, missing: "") if multi else _img
+    img: Callable[[str | None, str, str], str] = (lambda uri, alt, missing: "") if multi or no_plots else _img
     parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{esc(title)}</title>"
              f"<style>{CSS}</style></head><body>", f"<h1>{esc(title)}</h1>"]
     for label, s in runs:
