@@ -113,18 +113,20 @@ def _silhouette_sigma(circle: CircleEstimate, *, fill: float, n_eff: float, cfg:
     Edge: R = D sin(alpha) with alpha from a few extreme outline pixels, each off by about
     mask_edge_sigma_px. Depth: D is a median of n_eff independent depth samples. Shape: real
     fruit are not spheres (shape_sigma_silhouette of R). Occlusion: a mask that fills less of
-    its enclosing circle than a whole apple (about 0.85) may have lost its extremes.
+    its enclosing circle than a whole apple (about 0.85) may have lost its extremes (mildly:
+    leaves rarely hide all of them; measured with `applefit bench accuracy`).
     """
     d = float(np.linalg.norm(circle.center))
     r = circle.radius_m
     edge = d * cfg.mask_edge_sigma_px / focal_px
     depth = r * cfg.noise.sigma_z_m(d) / d / math.sqrt(max(n_eff, 1.0)) * 1.25
     shape = cfg.shape_sigma_silhouette * r
-    occl = r * max(0.0, _FULL_FILL - fill) * 0.5
+    occl = r * max(0.0, _FULL_FILL - fill) * 0.15
     return math.sqrt(edge * edge + depth * depth + shape * shape + occl * occl)
 
 
-def _sphere_sigma(sphere: SphereFit, cfg: GeometryConfig, cap_angle_deg: float, expected: float) -> float:
+def _sphere_sigma(sphere: SphereFit, cfg: GeometryConfig, cap_angle_deg: float, expected: float,
+                  fill: float) -> float:
     """Expected 1-sigma radius error of the sphere fit (metres).
 
     The larger of the fit's own covariance and ``expected`` (the spread a fit would have at the
@@ -137,7 +139,9 @@ def _sphere_sigma(sphere: SphereFit, cfg: GeometryConfig, cap_angle_deg: float, 
     # A camera sees less than a hemisphere: a fitted cap wider than 90 degrees means the sphere
     # shrank into the noise.
     too_wide = max(0.0, (cap_angle_deg - 90.0) / 30.0) * sphere.radius if np.isfinite(cap_angle_deg) else 0.0
-    return math.sqrt(ls * ls + shape * shape + low_inliers**2 + too_wide**2)
+    # Occluders leave mixed (flying) depth pixels along their edges inside the mask.
+    occl = sphere.radius * max(0.0, _FULL_FILL - fill) * 0.5 if np.isfinite(fill) else 0.0
+    return math.sqrt(ls * ls + shape * shape + low_inliers**2 + too_wide**2 + occl * occl)
 
 
 def _recommend(out: AppleEstimate, sphere: SphereFit | None, sil: CircleEstimate, sil_name: str,
@@ -145,7 +149,7 @@ def _recommend(out: AppleEstimate, sphere: SphereFit | None, sil: CircleEstimate
     """Inverse-variance weighting of the sphere fit and the silhouette estimate (caliper or circle)."""
     s_ok = sphere is not None and sphere.ok and np.isfinite(sphere.radius_sigma_m)
     c_ok = np.isfinite(sil.radius_m) and np.isfinite(sil_sigma) and not border
-    s_sig = _sphere_sigma(sphere, cfg, out.cap_angle_deg, expected) if s_ok else math.nan
+    s_sig = _sphere_sigma(sphere, cfg, out.cap_angle_deg, expected, out.mask_fill) if s_ok else math.nan
     if s_ok:
         out.sphere_radius_sigma = s_sig
     if s_ok and c_ok and sphere.status != "ok":
@@ -154,6 +158,13 @@ def _recommend(out: AppleEstimate, sphere: SphereFit | None, sil: CircleEstimate
         out.method = sil_name
         out.method_reason = (f"sphere fit wanted {sphere.unconstrained_radius_m * 1e3:.1f} mm, outside the prior "
                              f"({sphere.status}); {sil_name} {sil.radius_m * 1e3:.1f}+-{sil_sigma * 1e3:.1f} mm")
+        return
+    if s_ok and c_ok and abs(sphere.radius - sil.radius_m) > cfg.max_disagreement_sigma * math.hypot(s_sig, sil_sigma):
+        out.center, out.radius, out.radius_sigma = sil.center.copy(), sil.radius_m, sil_sigma
+        out.method = sil_name
+        out.method_reason = (f"sphere {sphere.radius * 1e3:.1f}+-{s_sig * 1e3:.1f} mm disagrees with {sil_name} "
+                             f"{sil.radius_m * 1e3:.1f}+-{sil_sigma * 1e3:.1f} mm by more than "
+                             f"{cfg.max_disagreement_sigma:g} sigma: sphere dropped (occlusion or stray depth)")
         return
     if s_ok and c_ok:
         ws, wc = 1.0 / max(s_sig, 1e-5) ** 2, 1.0 / max(sil_sigma, 1e-5) ** 2
@@ -218,6 +229,7 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
 
     outline = mask_outline(mask)
     fill = n_px / max(math.pi * out.circle_px[2] ** 2, 1.0)
+    out.mask_fill = float(fill)
     n_eff = max(len(pts) / cfg.noise_correlation_px, 1.0)
     pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=cfg.circle_edge_px)
     out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
@@ -233,7 +245,9 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
         if stem is not None:
             cal = caliper_circle(outline, pts, k, cone_axis=cone, stem_axis=stem, edge_px=cfg.caliper_edge_px)
             out.caliper_center, out.caliper_radius = cal.center, cal.radius_m
-            if np.isfinite(cal.radius_m):
+            # The caliper needs both sides of the fruit across the axis: on an occluded mask (low fill)
+            # the enclosing circle, which keeps any surviving extremes, is the safer silhouette.
+            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill:
                 sil, sil_name = cal, "caliper"
             else:
                 out.caliper_axis_source = "none"

@@ -55,6 +55,8 @@ class AppleEstimate:
     caliper_center: np.ndarray = field(default_factory=_nan3)
     caliper_radius: float = float("nan")
     caliper_axis_source: str = "none"
+    # Mask area / area of its minimum enclosing circle (about 0.9-1.0 for a whole apple; low when occluded).
+    mask_fill: float = float("nan")
     # sphere_radius - circle_radius, metres.
     disagreement_m: float = float("nan")
     # 3D stem axis (unit vector base -> stem) and the thesis 2D angle.

@@ -4,8 +4,8 @@ Frames come from :func:`applefit.synth.render_frame` (seeds 0, 1, 2, ...; sphere
 ellipsoids and the YCB scan at 0.3-2.0 m, leaves hiding 0-70 %, D435-like depth) until
 ``--apples`` apples are collected. :func:`applefit.estimate_apples` gets the ground-truth
 visible masks and keypoints. Errors are estimate minus truth (caliper diameter), in mm, for
-the thesis circle, the perspective-correct circle, the sphere fit and the recommended
-estimate; distance = ground-truth center depth Z. Apples cut by the image border are
+the thesis circle, the perspective-correct circle, the caliper circle (silhouette width
+across the stem axis), the sphere fit and the recommended estimate; distance = ground-truth center depth Z. Apples cut by the image border are
 counted in the status table but left out of the error tables (their circle is truncated by
 construction). ``--csv`` writes every apple in the results-CSV schema with gt_* filled.
 """
@@ -25,8 +25,8 @@ from applefit.bench.stats import error_stats, format_table
 
 DIST_BINS = ((0.3, 0.6), (0.6, 1.0), (1.0, 1.5), (1.5, 2.0))
 VIS_BINS = ((0.8, 1.01, ">80 %"), (0.5, 0.8, "50-80 %"), (0.3, 0.5, "30-50 %"), (0.0, 0.3, "<30 %"))
-METHODS = (("circle", "circle_radius"), ("circle_pc", "circle_pc_radius"), ("sphere", "sphere_radius"),
-           ("recommended", "radius"))
+METHODS = (("circle", "circle_radius"), ("circle_pc", "circle_pc_radius"), ("caliper", "caliper_radius"),
+           ("sphere", "sphere_radius"), ("recommended", "radius"))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -127,9 +127,31 @@ def run(args: argparse.Namespace) -> int:
     print(f"\n## by distance, apples >= {args.min_visible:.0%} visible, not cut by the image border")
     groups = [(f"{lo}-{hi} m", [r for r, zz, vv in zip(inside, z, vis) if lo <= zz < hi and vv >= args.min_visible])
               for lo, hi in DIST_BINS]
+    groups.insert(2, ("0.3-1.0 m", groups[0][1] + groups[1][1]))
+    groups.append(("1.0-2.0 m", groups[3][1] + groups[4][1]))
     print(_method_table(groups))
+    print(f"\n## by shape, 0.3-1.0 m and 1.0-2.0 m, apples >= {args.min_visible:.0%} visible, not cut by the border")
+    shape_groups = []
+    for shape in sorted({r["gt"].shape for r in inside}):
+        for lo, hi in ((0.3, 1.0), (1.0, 2.0)):
+            shape_groups.append((f"{shape} {lo}-{hi} m", [r for r, zz, vv in zip(inside, z, vis) if r["gt"].shape == shape
+                                                         and lo <= zz < hi and vv >= args.min_visible]))
+    print(_method_table(shape_groups))
     print("\n## by visible fraction, all distances, not cut by the image border")
     print(_method_table([(label, [r for r, vv in zip(inside, vis) if lo <= vv < hi]) for lo, hi, label in VIS_BINS]))
+
+    print("\n## perspective correction: circle_pc - thesis circle diameter, mm (same apples as the first table)")
+    pc_rows = []
+    for label, grp in groups:
+        d = np.array([2e3 * (r["est"].circle_pc_radius - r["est"].circle_radius) for r in grp])
+        d = d[np.isfinite(d)]
+        zz = np.array([r["gt"].center[2] for r in grp])
+        pc_rows.append([label, len(d), float(np.mean(d)) if len(d) else math.nan,
+                        float(np.mean(np.abs(d))) if len(d) else math.nan,
+                        float(np.mean(d / (2e3 * np.array([r["est"].circle_radius for r in grp])[np.isfinite(
+                            [r["est"].circle_pc_radius - r["est"].circle_radius for r in grp])]))) * 100
+                        if len(d) else math.nan, float(np.mean(zz)) if len(zz) else math.nan])
+    print(format_table(["bin", "n", "mean change mm", "mean |change| mm", "mean change %", "mean Z m"], pc_rows))
 
     # 3D axis
     print("\n## 3D axis angular error, degrees (apples with the stem keypoint visible)")

@@ -61,6 +61,10 @@ class GeometryConfig:
     # The caliper circle widens the half-width by this many pixels (the extreme pixel center
     # along one direction lies inside the silhouette).
     caliper_edge_px: float = 0.33
+    # Use the caliper only on masks filling at least this much of their enclosing circle.
+    caliper_min_fill: float = 0.5
+    # Drop the sphere from the recommendation when it disagrees with the silhouette by more than this.
+    max_disagreement_sigma: float = 3.0
     # Shape term of the expected radius error, as a fraction of the radius: fruit are not
     # spheres. Measured on the synthetic mix (spheres, ellipsoids, YCB scan) with
     # `applefit bench accuracy`: the silhouette (caliper) and the sphere fit.
