@@ -107,12 +107,13 @@ def apply_ground_truth(table: ApplesTable, truth: GroundTruth, *, key: str = "ID
         raise InputError(f"ground-truth key must be 'ID' or 'gt_id', got {key!r}")
     run_ids = table[key]
     valid = np.isfinite(run_ids.astype(float))
-    lookup = dict(zip(truth.ids.tolist(), truth.radius_m.tolist()))
     keys = np.where(valid, run_ids.astype(float), -1).astype(np.int64) if len(table) else np.zeros(0, np.int64)
-    matched = np.array([valid[i] and int(keys[i]) in lookup for i in range(len(keys))], dtype=bool)
+    order = np.argsort(truth.ids)
+    pos = np.clip(np.searchsorted(truth.ids, keys, sorter=order), 0, len(order) - 1)
+    matched = valid & (truth.ids[order][pos] == keys)
     columns = dict(table.columns)
     gt = columns["gt_radius_m"].copy()
-    gt[matched] = [lookup[int(k)] for k in keys[matched]]
+    gt[matched] = truth.radius_m[order][pos[matched]]
     columns["gt_radius_m"] = gt
     matched_ids = np.unique(keys[matched])
     info = {
