@@ -169,7 +169,7 @@ def random_lighting(rng: np.random.Generator, up: np.ndarray, toward_camera: np.
         ground_bounce=rng.uniform(0.05, 0.2),
         up=up,
         white_balance=wb / wb.mean(),
-        exposure=rng.uniform(0.8, 1.5),
+        exposure=rng.uniform(0.7, 1.4),
         sky_rgb=np.clip(np.array([0.75, 0.85, 1.0]) * rng.uniform(0.8, 1.05) + rng.uniform(0, 0.2), 0, 1),
         noise_dn=rng.uniform(0.8, 3.5),
         blur_px=rng.uniform(0.35, 0.9),
@@ -246,7 +246,7 @@ def random_scene(rng: np.random.Generator, k: CameraIntrinsics, *, distance_rang
     up = np.array([up[0], up[1] * np.cos(pitch), up[1] * np.sin(pitch)])
     up = _unit(up)
     toward_cam = np.array([0.0, 0.0, -1.0])
-    nc = int(n_clusters if n_clusters is not None else rng.choice([1, 2, 3, 4, 5], p=[0.15, 0.3, 0.3, 0.15, 0.1]))
+    nc = int(n_clusters if n_clusters is not None else rng.choice([1, 2, 3, 4, 5, 6], p=[0.1, 0.2, 0.25, 0.2, 0.15, 0.1]))
     lo, hi = distance_range_m
     apple_parts, cap_parts, leaf_parts = [], [empty_capsules()], [empty_leaves()]
     depths = []
@@ -321,15 +321,17 @@ def random_scene(rng: np.random.Generator, k: CameraIntrinsics, *, distance_rang
     ground_end = np.inf
     if rng.random() < 0.9:
         zb = far + rng.uniform(0.3, 2.0)
-        tilt = _unit(toward_cam + rng.normal(0, 0.2, 3))
+        tilt = _unit(toward_cam + rng.normal(0, 0.12, 3))
         e1 = _unit(np.cross(-up, tilt))
         e2 = np.cross(tilt, e1)
-        planes.append(Plane(origin=np.array([0.0, 0.0, zb]) + rng.uniform(-5, 5, 3) * [1, 1, 0], e1=e1, e2=e2,
+        # The wall crosses the optical axis at zb; a random shift within the wall varies its texture.
+        shift = rng.uniform(-5, 5, 2)
+        planes.append(Plane(origin=np.array([0.0, 0.0, zb]) + shift[0] * e1 + shift[1] * e2, e1=e1, e2=e2,
                             kind="foliage", variant=int(rng.integers(0, 6)), texel_m=rng.uniform(0.003, 0.008) * zb / 2,
                             tint=rng.uniform(0.8, 1.2, 3), depth_amp_m=rng.uniform(0.05, 0.3)))
         ground_end = zb + 0.5  # the orchard floor ends under the wall: through its gaps only sky
     cam_h = rng.uniform(0.6, 2.2)
-    fwd = _unit(np.cross(right, up))
+    fwd = _unit(np.cross(up, right))  # horizontal, away from the camera
     planes.append(Plane(origin=-up * cam_h, e1=right, e2=fwd, kind="ground", variant=int(rng.integers(0, 6)),
                         texel_m=0.006, tint=rng.uniform(0.8, 1.2, 3), bounds=(-np.inf, np.inf, -np.inf, ground_end)))
     lighting = random_lighting(rng, up, toward_cam)

@@ -324,8 +324,11 @@ def apple_albedo(apples: Apples, i: int, q: np.ndarray) -> np.ndarray:
 
 
 def _shade(scene: Scene, k: CameraIntrinsics, albedo: np.ndarray, normal: np.ndarray, spec: np.ndarray,
-           transl: np.ndarray, sky: np.ndarray, dapple: np.ndarray) -> np.ndarray:
-    """Lambert + ambient (sky/ground hemisphere) + Blinn specular, linear RGB (HW, 3) float32."""
+           transl: np.ndarray, sky: np.ndarray, dapple: np.ndarray, occ: np.ndarray) -> np.ndarray:
+    """Lambert + ambient (sky/ground hemisphere) + Blinn specular, linear RGB (HW, 3) float32.
+
+    ``dapple`` scales the sun, ``occ`` (canopy occlusion) scales all light.
+    """
     li = scene.lighting
     f32 = np.float32
     ndl = normal @ li.sun_dir.astype(f32)
@@ -333,7 +336,8 @@ def _shade(scene: Scene, k: CameraIntrinsics, albedo: np.ndarray, normal: np.nda
     diffuse += transl * np.maximum(-ndl, 0.0)
     light = normal @ (0.5 * (li.sky - li.ground_bounce) * li.up).astype(f32)
     light += f32(0.5 * (li.sky + li.ground_bounce))  # hemisphere ambient
-    sun = dapple * f32(li.sun)
+    sun = dapple * occ * f32(li.sun)
+    light *= occ
     light += sun * diffuse
     out = albedo * albedo  # sRGB ~ gamma 2 -> linear
     out *= light[:, None]
@@ -390,7 +394,8 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
         albedo_tile, relief_tile = textures.plane_tile(pl.kind, pl.variant)
         albedo_tile = cv2.multiply(albedo_tile, tuple(float(x) for x in pl.tint) + (0.0,))
         warp = dict(dsize=(w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_WRAP)
-        tex = cv2.warpPerspective(albedo_tile, hom, **warp).reshape(-1, 3)
+        smooth = dict(warp, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)  # colour: bilinear, no blocky texels
+        tex = cv2.warpPerspective(albedo_tile, hom, **smooth).reshape(-1, 3)
         if pl.kind == "foliage":
             relief = cv2.warpPerspective(relief_tile, hom, **warp).ravel()
             t = t - pl.depth_amp_m * np.maximum(relief, 0.0)
@@ -493,8 +498,12 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
         lateral = ((q - 1.5 * np.abs(wr)) * 9.0) % 1.0 < 0.1
         col = np.where((vein | lateral)[:, None], col * 0.7 + np.array([0.55, 0.6, 0.3]) * 0.3, col)
         albedo[pix] = col
-        nrm = lv.normal[li]
-        normal[pix] = np.where(back[:, None], -nrm, nrm)
+        # Leaves are folded along the midrib and curled along it: bend the shading normal.
+        n0 = np.where(back[:, None], -lv.normal[li], lv.normal[li])
+        e1 = lv.midrib[li]
+        e2 = np.cross(n0, e1)
+        nrm = n0 + (0.9 * wr)[:, None] * e2 + (0.4 * (q - 0.5))[:, None] * e1
+        normal[pix] = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
         transl[pix] = 0.45
         spec[pix] = 0.08
 
@@ -525,7 +534,17 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
         g = cv2.GaussianBlur(g, (0, 0), 1.2)
         g = 1.0 / (1.0 + np.exp(-4.0 * g / (g.std() + 1e-6)))
         dapple = cv2.resize(1.0 - scene.lighting.dapple * g, (w, h), interpolation=cv2.INTER_LINEAR).ravel()
-    rgb_lin = _shade(scene, k, albedo, normal, spec, transl, sky, dapple)
+    # Cheap canopy occlusion: what lies well behind nearby foreground (inside the canopy) gets less light.
+    # Computed at 1/4 resolution with a round window, then smoothed, so it leaves no blocky halos.
+    zf = np.where(sky, 50.0, zbuf).astype(np.float32).reshape(h, w)
+    small = cv2.resize(zf, (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_NEAREST)
+    size = max(3, int(round(w / 100)) | 1)
+    zmin = cv2.erode(small, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+    zmin = cv2.GaussianBlur(zmin, (0, 0), size / 3)
+    zmin = cv2.resize(zmin, (w, h), interpolation=cv2.INTER_LINEAR)
+    depth_behind = np.maximum(zf - zmin, 0.0).ravel()
+    occ = (1.0 - 0.5 * np.clip(depth_behind / 0.3, 0.0, 1.0)).astype(np.float32)
+    rgb_lin = _shade(scene, k, albedo, normal, spec, transl, sky, dapple, occ)
     return Render(
         rgb_linear=rgb_lin.reshape(h, w, 3),
         depth_m=zbuf.reshape(h, w),
@@ -551,7 +570,12 @@ def _noise_bank() -> np.ndarray:
 def camera_response(rgb_linear: np.ndarray, scene: Scene, rng: np.random.Generator) -> np.ndarray:
     """Exposure, white balance, gamma, optical blur and read/shot noise -> uint8 RGB."""
     li = scene.lighting
-    x = rgb_linear * (li.exposure * li.white_balance).astype(np.float32)
+    # Auto-exposure as the camera's: bring the mean linear brightness to about 0.1 (about 80/255 after
+    # gamma), then the random exposure offset of the scene; the sky is left out (it saturates anyway).
+    sub = rgb_linear[::4, ::4].mean(axis=2)
+    mean = float(np.mean(sub[sub < 0.5])) if (sub < 0.5).any() else 0.1
+    gain = float(np.clip(0.1 / max(mean, 1e-4), 0.5, 4.0)) * li.exposure
+    x = rgb_linear * (gain * li.white_balance).astype(np.float32)
     np.clip(x, 0.0, 1.0, out=x)
     np.sqrt(x, out=x)
     x *= np.float32(255.0)

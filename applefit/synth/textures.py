@@ -55,7 +55,8 @@ def foliage_texture(variant: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n_leaves = 5000
     cxy = rng.integers(0, t, (n_leaves, 2))
     # Sparse canopy where density is low: drop leaves there.
-    keep = rng.random(n_leaves) < 0.35 + 0.65 * (density[cxy[:, 1], cxy[:, 0]] > -0.8)
+    dens = density[cxy[:, 1], cxy[:, 0]]
+    keep = rng.random(n_leaves) < 0.3 + 0.7 / (1.0 + np.exp(-3.0 * (dens + 0.6)))
     cxy = cxy[keep]
     n = len(cxy)
     axes_len = rng.uniform(5, 12, n)
