@@ -199,26 +199,35 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
         out.status = "empty_mask"
         return out
     out.touches_border = _touches_border(mask, cfg.border_margin_px)
-    out.circle_px = enclosing_circle_px(mask)
+    # Work on the mask's bounding box (plus the erosion margin): whole-image passes per apple cost
+    # more than the fit itself.
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    pad = cfg.edge_erode_px + 1
+    y0, x0 = max(int(rows[0]) - pad, 0), max(int(cols[0]) - pad, 0)
+    y1, x1 = int(rows[-1]) + pad + 1, int(cols[-1]) + pad + 1
+    crop, depth_c = mask[y0:y1, x0:x1], depth_m[y0:y1, x0:x1]
+    cu, cv_, crad = enclosing_circle_px(crop)
+    out.circle_px = (cu + x0, cv_ + y0, crad)
     if n_px < cfg.min_mask_px:
         out.status = "tiny_mask"
         return out
-    thesis = thesis_circle(mask, depth_m, k, circle_px=out.circle_px)
+    thesis = thesis_circle(crop, depth_c, k, circle_px=out.circle_px)
     if not np.isfinite(thesis.radius_m):
         out.status = "no_valid_depth"
         return out
     out.circle_center, out.circle_radius = thesis.center, thesis.radius_m
 
     # Points: eroded mask (flying pixels sit on the edge) when enough survive, then a depth gate.
-    u, v, z = mask_pixels(mask, depth_m)
+    u, v, z = mask_pixels(crop, depth_c)
     if cfg.edge_erode_px > 0:
-        inner = erode(mask, cfg.edge_erode_px)
-        ui, vi, zi = mask_pixels(inner, depth_m)
+        inner = erode(crop, cfg.edge_erode_px)
+        ui, vi, zi = mask_pixels(inner, depth_c)
         if len(zi) >= cfg.min_points:
             u, v, z = ui, vi, zi
     if len(z) < cfg.min_circle_points:
         out.status = "too_few_points"
         return out
+    u, v = u + x0, v + y0
     noise = cfg.noise
     z_med = float(np.median(z))
     keep = depth_gate(z, half_width_m=cfg.radius_max_m + cfg.depth_gate_sigma * noise.sigma_z_m(z_med))
@@ -227,7 +236,7 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
         pts = pts[statistical_outliers(pts, neighbors=cfg.sor_neighbors, std_ratio=cfg.sor_std_ratio)]
     out.n_points = len(pts)
 
-    outline = mask_outline(mask)
+    outline = mask_outline(crop) + np.array([x0, y0], np.float32)
     fill = n_px / max(math.pi * out.circle_px[2] ** 2, 1.0)
     out.mask_fill = float(fill)
     n_eff = max(len(pts) / cfg.noise_correlation_px, 1.0)

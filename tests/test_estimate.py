@@ -31,7 +31,9 @@ def test_thesis_circle_is_exactly_the_thesis_formulas():
     (u, v), rad = cv2.minEnclosingCircle(np.concatenate(contours))
     vals = depth[mask].astype(float) * 0.001
     z = float(np.median(vals[vals > 0]))
-    assert est.circle_px == pytest.approx((u, v, rad))
+    # OpenCV works in float32: the circle found on the mask's bounding box matches to 1e-4 px
+    assert est.circle_px == pytest.approx((u, v, rad), abs=1e-4)
+    u, v, rad = est.circle_px
     assert est.circle_center == pytest.approx([(u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z], abs=1e-12)
     assert est.circle_radius == pytest.approx(rad * z / K.fx, abs=1e-12)
 
