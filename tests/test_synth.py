@@ -122,7 +122,7 @@ def test_random_frames_ground_truth_ranges():
             shapes.add(a.shape)
             assert 0.030 - 1e-9 <= a.radius <= 0.0475 + 1e-9
             assert np.linalg.norm(a.axis) == pytest.approx(1.0)
-            assert 0.3 <= a.center[2] - a.radius * 1.1 <= 2.1
+            assert 0.3 - 1e-9 <= a.center[2] - a.radius <= 2.1  # front of the apple at 0.3-2.0 m (+ cluster spread)
             assert m.sum() >= 1 and a.visible_fraction == pytest.approx(m.sum() / am.sum())
             vis.append(a.visible_fraction)
             # The noise-free depth inside the visible mask is the apple's surface: within its bounding sphere.

@@ -267,7 +267,7 @@ def random_scene(rng: np.random.Generator, k: CameraIntrinsics, *, distance_rang
                 dist = np.linalg.norm(np.array(centers) - cand, axis=1)
                 others = np.linalg.norm(all_c - cand, axis=1) if len(all_c) else np.zeros(0)
                 if (dist >= radii[: len(centers)] + radii[j]).all() and (others >= all_r + radii[j]).all() \
-                        and cand[2] > radii[j] + 0.15:
+                        and lo <= cand[2] - radii[j] <= hi + 0.1:
                     centers.append(cand)
                     break
         radii = radii[: len(centers)]
