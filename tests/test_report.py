@@ -325,3 +325,15 @@ def test_independent_frames_get_no_consistency(tmp_path: Path) -> None:
     assert not s["ids_following_apples"] and s["consistency"]["sphere"]["n_apples"] == 0
     assert any("refer to different true apples" in n for n in s["notes"])
     assert s["accuracy"]["all"]["sphere"]["bias_mm"] == pytest.approx(-2.0)
+
+
+def test_fit_better_than_the_limit_is_flagged(tmp_path: Path) -> None:
+    # Exact sphere radii at 1.2 m: an RMSE of 0 cannot come from D435 depth, so the report says the
+    # noise model does not match the data.
+    rows = [dict(ID=i, Timestamp=0.0, X_m=0.0, Y_m=0.0, Z_m=1.2, Radius_cm=4.0, frame=0, radius_m=0.04,
+                 sphere_radius_m=0.04, gt_radius_m=0.04, gt_z_m=1.2, gt_x_m=0.0, gt_y_m=0.0, gt_visible_fraction=1.0)
+            for i in range(12)]
+    with ResultsCsvWriter(tmp_path / "apples.csv") as w:
+        w.write_frame(rows)
+    s = build_report(tmp_path / "apples.csv", out_dir=tmp_path / "r", plots=False).summary
+    assert any("below the depth-only precision limit in 1.0-1.5 m" in n for n in s["notes"])

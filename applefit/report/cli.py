@@ -8,6 +8,7 @@ from pathlib import Path
 
 from applefit.camera import D435_640x480, D435_1280x720
 from applefit.errors import InputError
+from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
 from applefit.report.bounds import D435_CORRELATION_LENGTH_PX
 
 CAMERAS = {"640x480": D435_640x480, "1280x720": D435_1280x720}
@@ -38,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="keep only rows with status 'ok' (default: every row where a method has a value)")
     parser.add_argument("--camera", choices=sorted(CAMERAS), default="640x480",
                         help="color resolution of the D435 for the Cramer-Rao bound (default 640x480)")
+    parser.add_argument("--depth-noise-px", type=float, default=D435_DEPTH_NOISE.sigma_disparity_px, metavar="PX",
+                        help="stereo disparity noise (1 sigma, px) of the depth model for the precision limit "
+                             f"(default {D435_DEPTH_NOISE.sigma_disparity_px}, the D435's)")
     parser.add_argument("--correlation-length-px", type=float, default=D435_CORRELATION_LENGTH_PX, metavar="L",
                         help="depth-noise correlation length in pixels for the precision limit (default "
                              f"{D435_CORRELATION_LENGTH_PX:.2f}, applefit.synth's D435 model; 0 = independent pixels)")
@@ -49,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     band = None if args.no_band else tuple(args.band)
     common = dict(ground_truth=args.ground_truth, ground_truth_key=args.gt_key, reference_band_cm=band,
                   intrinsics=CAMERAS[args.camera], correlation_length_px=args.correlation_length_px,
+                  noise=DepthNoiseModel(sigma_disparity_px=args.depth_noise_px),
                   only_ok=args.only_ok, plots=not args.no_plots)
     if args.compare:
         if args.run is not None:

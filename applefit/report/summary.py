@@ -218,6 +218,15 @@ def _accuracy(table: ApplesTable, crb: CrbModel, notes: list[str]) -> dict[str, 
     out["distance_bins"] = binned_accuracy(errors, dbins)
     for row, (_, mask) in zip(out["distance_bins"], dbins):
         row["crb_rms_mm"] = _rms(crb_row[mask & gt_rows].tolist())
+    below = [row["bin"] for row in out["distance_bins"]
+             if row["methods"]["sphere"]["n"] >= 10 and np.isfinite(row["crb_rms_mm"])
+             and row["methods"]["sphere"]["rmse_mm"] < 0.8 * row["crb_rms_mm"]]
+    if below:
+        notes.append(
+            f"The sphere fit's RMSE is below the depth-only precision limit in {', '.join(below)}: the data's depth "
+            "noise is lower or less correlated than the model the limit assumes "
+            f"(sigma_disparity {crb.noise.sigma_disparity_px} px, correlation {crb.correlation_length_px:.2f} px). "
+            "Set --depth-noise-px / --correlation-length-px to the camera that recorded it.")
     outside = gt_rows & ~np.any([m for _, m in dbins], axis=0)
     if outside.any():
         notes.append(f"{int(outside.sum())} row(s) with ground truth lie outside the distance bins "
