@@ -18,7 +18,7 @@ geometry:
   ransac_stop_probability: 0.999
   inlier_sigma: 3.0            # inlier threshold = max(inlier_min_m, inlier_sigma * sigma_z(range))
   inlier_min_m: 0.0015
-  refine_iterations: 15
+  refine_iterations: 10
   residual: ray                # ray (along viewing rays; unbiased for stereo depth) or orthogonal
   statistical_outlier_removal: false  # open3d statistical outlier removal before the fit
   sor_neighbors: 16

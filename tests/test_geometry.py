@@ -91,8 +91,8 @@ def test_refine_converges_from_a_poor_start_both_residuals():
     start = np.array([*(CENTER + 0.01), RADIUS * 1.3])
     for residual in ("ray", "orthogonal"):
         x, inv, res = refine_sphere(p, start, residual=residual, iterations=30)
-        assert x == pytest.approx([*CENTER, RADIUS], abs=1e-7)
-        assert inv is not None and np.abs(res).max() < 1e-7
+        assert x == pytest.approx([*CENTER, RADIUS], abs=2e-6)  # stops at 10 um steps / 1e-4 cost change
+        assert inv is not None and np.abs(res).max() < 2e-6
 
 
 def test_radius_prior_is_enforced_after_refinement():

@@ -35,7 +35,7 @@ class GeometryConfig:
     # Inlier threshold = max(inlier_min_m, inlier_sigma * sigma_z(median depth)).
     inlier_sigma: float = 3.0
     inlier_min_m: float = 0.0015
-    refine_iterations: int = 15
+    refine_iterations: int = 10
     # Least-squares residual: "ray" (along the viewing ray: the maximum-likelihood choice for
     # stereo depth, unbiased on small caps) or "orthogonal" (|p - c| - r).
     residual: str = "ray"

@@ -102,6 +102,9 @@ def _lm(fun, x0: np.ndarray, *, iterations: int) -> tuple[np.ndarray, np.ndarray
             except np.linalg.LinAlgError:
                 step = None
                 break
+            if float(np.abs(step).max()) < 1e-6:  # converged: nothing left worth evaluating
+                step = None
+                break
             res_new, jac_new = fun(x + step)
             cost_new = float(res_new @ res_new)
             if np.isfinite(cost_new) and cost_new <= cost:
@@ -113,7 +116,7 @@ def _lm(fun, x0: np.ndarray, *, iterations: int) -> tuple[np.ndarray, np.ndarray
             break
         x, res, jac = x + step, res_new, jac_new
         lam = max(lam * 0.1, 1e-9)
-        done = cost - cost_new <= 1e-5 * cost or float(np.abs(step).max()) < 1e-6  # 1 micrometre
+        done = cost - cost_new <= 1e-4 * cost or float(np.abs(step).max()) < 1e-5  # 10 micrometres
         cost = cost_new
         if done:
             break
@@ -323,7 +326,8 @@ def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: 
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4:
         return SphereFit(status="too_few_points", inliers=np.zeros(len(pts), dtype=bool))
     rng = np.random.default_rng(rng)
-    origin = pts.mean(axis=0)  # work near the data: the residual matrix's expansion cancels less
+    # Work near the data (any data point will do): the residual matrix's expansion cancels less.
+    origin = pts[len(pts) // 2].copy()
     local = pts - origin
     cam = (np.zeros(3) if camera is None else np.asarray(camera, float)) - origin
     model = SphereModel(radius_min_m=radius_min_m, radius_max_m=radius_max_m)
@@ -352,7 +356,7 @@ def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: 
     params, inv, res = cloud.refine(seed, inliers, iterations=refine_iterations)
     if np.all(np.isfinite(params)):
         again = cloud.abs(params) < inlier_threshold_m
-        if again.sum() >= 4 and np.count_nonzero(again != inliers) > 0.01 * len(local):
+        if again.sum() >= 4 and np.count_nonzero(again != inliers) > 0.02 * len(local):
             inliers = again
             params, inv, res = cloud.refine(params, inliers, iterations=refine_iterations)
     status = "ok"
