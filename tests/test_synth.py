@@ -242,3 +242,33 @@ def test_cli_bag_option(tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["frames"] == 2 and info["apples_seen"] > 0
     assert out.exists() and out.stat().st_size > 0
+
+
+def test_stereo_shadow_and_flying_pixels_at_a_sphere_edge():
+    # Sphere at 0.5 m in front of a wall at 1.5 m, seen along the optical axis.
+    c, r = np.array([0.0, 0.0, 0.5]), 0.04
+    scene = make_scene(c, r, background_m=1.5)
+    shadow_only = DepthSensorModel(flying_prob=0.0, edge_invalid_prob=0.0, grazing_invalid_prob=0.0,
+                                   hole_fraction=(0.0, 0.0))
+    f = render_scene(scene, seed=0, sensor=shadow_only)
+    row_true, row = f.depth_true_m[240], f.depth[240]
+    left = int(np.flatnonzero(f.amodal_masks[0][240])[0])  # first sphere pixel from the left
+    # The second imager (baseline B to the right) cannot see the wall just left of the sphere:
+    # the shadow is f B (1/z_near - 1/z_far) pixels wide.
+    expected = K.fx * 0.05 * (1 / row_true[left] - 1 / 1.5)
+    run = 0
+    while row[left - 1 - run] == 0:
+        run += 1
+    assert abs(run - expected) <= 2
+    assert row[left + 5] > 0 and (f.depth[240, f.amodal_masks[0][240]] > 0).mean() > 0.9  # the sphere keeps its depth
+    assert (f.depth[240, int(np.flatnonzero(f.amodal_masks[0][240])[-1]) + 3:] > 0).all()  # no shadow on the right
+    # Flying pixels: every edge pixel takes a depth between the sphere's and the wall's.
+    flying = DepthSensorModel(flying_prob=1.0, edge_invalid_prob=0.0, grazing_invalid_prob=0.0,
+                              hole_fraction=(0.0, 0.0), shadows=False)
+    g = render_scene(scene, seed=0, sensor=flying)
+    mid = (g.depth > 600) & (g.depth < 1400)  # well between the two surfaces (noise at 1.5 m: 8.5 mm)
+    assert mid.sum() > 50
+    v, u = np.nonzero(mid)
+    dist = np.hypot(u - K.cx, v - K.cy)
+    silhouette_px = K.fx * r / np.sqrt(0.5**2 - r**2)
+    assert np.abs(dist - silhouette_px).max() < 3  # only at the silhouette

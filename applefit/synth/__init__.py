@@ -8,13 +8,15 @@ Scene model
     anywhere) and a stalk. They hang in clusters of 1-5 under a branch (a chain of
     capsules) at 0.3-2.0 m, sometimes cut by the image border. Leaves are planar
     ovate outlines (45-100 mm) scattered around each cluster, biased towards the
-    camera so they hide 0-70 % of an apple, plus canopy leaves through the view;
+    camera so they hide up to about 70 % of most apples, plus canopy leaves through the view;
     behind them a textured foliage wall with relief and gaps, the ground and the sky.
     Every pixel is one ray cast through its centre (analytic shapes, and
     open3d's RaycastingScene for the scan), so depth, visible and amodal masks and
     keypoints are exact. Shading: Lambert sun + sky/ground hemisphere ambient +
-    Blinn specular on the apples, leaf translucency, dappled canopy light, random
-    white balance and exposure, gamma, optical blur and read/shot noise.
+    Blinn specular on the apples, leaves folded along the midrib and translucent,
+    dappled light and a cheap canopy occlusion (what lies well behind nearby
+    foreground gets less light), auto-exposure with a random offset, random white
+    balance, gamma, optical blur and read/shot noise. No cast shadows.
 
 Depth noise model (:mod:`applefit.synth.sensor`)
     Depth is aligned to the colour camera, uint16 millimetres, 0 = invalid.
@@ -24,6 +26,11 @@ Depth noise model (:mod:`applefit.synth.sensor`)
     flying pixels mixing foreground and background depth at discontinuities;
     stereo occlusion shadows left of near objects, invalid pixels at depth edges
     and at grazing surfaces, random holes, and the 0.17-10 m working range.
+
+Measured (``python -m applefit.synth.bench --frames 40 --sizes 640x480``, 2-core machine
+under load average 6.7): 118 ms CPU per 640x480 frame (median; 196 ms p90), 6.95 apples
+per frame, visible fractions < 0.3 / 0.3-0.5 / 0.5-0.8 / >= 0.8 for 10 / 9 / 25 / 56 %
+of the apples, depth noise on a flat wall at 1 m 3.83 mm against the model's 3.77 mm.
 
 Ground truth per apple (:class:`AppleTruth`): centre, caliper radius, axis,
 visible and amodal masks, visible fraction, and the keypoints stem = image of

@@ -247,6 +247,8 @@ def random_scene(rng: np.random.Generator, k: CameraIntrinsics, *, distance_rang
     up = _unit(up)
     toward_cam = np.array([0.0, 0.0, -1.0])
     nc = int(n_clusters if n_clusters is not None else rng.choice([1, 2, 3, 4, 5, 6], p=[0.1, 0.2, 0.25, 0.2, 0.15, 0.1]))
+    if set(shapes) == {"ycb"} and not ycb.available():
+        raise InputError(f"shapes=('ycb',) needs the YCB apple scan, not found in {ycb.ycb_dir()}")
     lo, hi = distance_range_m
     apple_parts, cap_parts, leaf_parts = [], [empty_capsules()], [empty_leaves()]
     depths = []
