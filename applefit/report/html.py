@@ -347,8 +347,8 @@ def render(runs: Runs, figures: dict[str, str | None] | None, *, title: str, gen
         "independent can do. The grey curve is the bound if the pixel noise were independent. The curves use a "
         f"{200 * curve['radius_m']:.1f} cm apple ({esc(curve['radius_source'])}) on the optical axis, fully and 50 % "
         "visible (the occluder covers one side); the per-bin values use each apple's true size, range and visible "
-        "fraction. Set the camera and the correlation length with <code>--camera</code> and "
-        "<code>--correlation-length-px</code>.</p>")
+        "fraction. Set the camera, its depth noise and the correlation length with <code>--camera</code>, "
+        "<code>--depth-noise-px</code> and <code>--correlation-length-px</code>.</p>")
     parts.append("</body></html>")
     return "\n".join(parts)
 

@@ -65,6 +65,8 @@ def error_vs_distance(table: ApplesTable, summary: dict[str, Any]) -> str | None
     for m in METHODS:
         e = errors[m.key] * 1000.0
         keep = np.isfinite(e) & np.isfinite(dist)
+        if not keep.any():
+            continue
         jitter = rng.uniform(-0.01, 0.01, keep.sum())  # separate the methods' dots a little
         ax.scatter(dist[keep] + jitter, e[keep], s=7, alpha=0.45, color=m.color, label=m.label, linewidths=0)
     ax.axhline(0.0, color="k", lw=0.8)
@@ -125,6 +127,8 @@ def error_vs_visibility(table: ApplesTable, summary: dict[str, Any]) -> str | No
     for m in METHODS:
         e = errors[m.key] * 1000.0
         keep = np.isfinite(e) & np.isfinite(vis)
+        if not keep.any():
+            continue
         ax.scatter(vis[keep], e[keep], s=7, alpha=0.45, color=m.color, label=m.label, linewidths=0)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xlabel("visible fraction of the apple's silhouette (%)")
@@ -287,6 +291,8 @@ def diameter_distributions(table: ApplesTable, summary: dict[str, Any]) -> str |
     dist = table["Z_m"]
     for m in METHODS:
         keep = np.isfinite(diam[m.key]) & np.isfinite(dist)
+        if not keep.any():
+            continue
         ax.scatter(dist[keep], diam[m.key][keep], s=7, alpha=0.45, color=m.color, label=m.label, linewidths=0)
     if band:
         ax.axhspan(band[0] * 10, band[1] * 10, color="#f2d22e", alpha=0.18)
