@@ -142,7 +142,7 @@ def error_vs_visibility(table: ApplesTable, summary: dict[str, Any]) -> str | No
     width = 0.8 / len(METHODS)
     for i, m in enumerate(METHODS):
         mae = [b["methods"][m.key]["mae_mm"] for b in acc["visibility_bins"]]
-        ax.bar(x + (i - (len(METHODS) - 1) / 2) * width, np.nan_to_num(mae), width, color=m.color, label=m.label)
+        ax.bar(x + (i - (len(METHODS) - 1) / 2) * width, np.asarray(mae, float), width, color=m.color, label=m.label)
     ax.set_xticks(x, labels)
     ax.set_xlabel("visible fraction bin")
     ax.set_ylabel("diameter MAE (mm)")
@@ -361,7 +361,7 @@ def compare_bars(summaries: Sequence[tuple[str, dict[str, Any]]]) -> str | None:
     for ax, (_, ylabel, get) in zip(axes.flat, panels):
         for j, (label, s) in enumerate(summaries):
             vals = [get(s, m.key) for m in METHODS]
-            ax.bar(x + (j - (len(summaries) - 1) / 2) * width, np.nan_to_num(np.asarray(vals, float)), width,
+            ax.bar(x + (j - (len(summaries) - 1) / 2) * width, np.asarray(vals, float), width,
                    color=[m.color for m in METHODS], hatch=hatches[j % len(hatches)], edgecolor="k", lw=0.5,
                    label=label)
         ax.set_xticks(x, [m.label.replace(" ", "\n", 1) for m in METHODS], fontsize=8)
