@@ -133,7 +133,7 @@ def test_outputs_are_self_contained_and_json_has_the_same_numbers(truth_report) 
     assert not re.search(r"(src|href)\s*=\s*['\"]?(https?:)?//", page)
     assert "url(" not in page
     assert page.count("data:image/png;base64,") >= 7
-    assert "not measured by applefit" in page and "83.0 %" in page  # the thesis reference, labelled as such
+    assert "not measured by applefit" in page and "83.05 % of 118" in page  # the thesis reference, labelled as such
     data = json.loads(result.json_path.read_text())
     assert data["headline"]["mae_mm"]["circle"] == pytest.approx(result.summary["accuracy"]["all"]["circle"]["mae_mm"])
     # The MAE shown in the page is the JSON's, rounded.

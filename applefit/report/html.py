@@ -177,7 +177,7 @@ def _thesis_box(s: dict[str, Any]) -> str:
     t = s["thesis_reference"]
     return (
         '<div class="thesis"><b>Published reference (the thesis\'s figures, not measured by applefit):</b> '
-        f"with the circle method on ROS bags of apple trees, {fmt(t['share_in_band'], 'pct')} of "
+        f"with the circle method on ROS bags of apple trees, {100 * t['share_in_band']:.2f} % of "
         f"{t['n_apples']} detected apples had an estimated diameter within {t['band_cm'][0]}-{t['band_cm'][1]} cm "
         f"(reference apple {t['reference_diameter_cm']} cm); mean estimated diameter {t['mean_diameter_cm']} cm "
         f"at a mean distance of {t['mean_distance_m']} m. Source: {esc(t['source'])}. "
