@@ -16,7 +16,8 @@ Scene model
     Blinn specular on the apples, leaves folded along the midrib and translucent,
     dappled light and a cheap canopy occlusion (what lies well behind nearby
     foreground gets less light), auto-exposure with a random offset, random white
-    balance, gamma, optical blur and read/shot noise. No cast shadows.
+    balance, gamma, optical blur and read/shot noise; sun shadows cast by apples, leaves
+    and branches onto them (a 320x320 shadow map; the background planes receive none).
 
 Depth noise model (:mod:`applefit.synth.sensor`)
     Depth is aligned to the colour camera, uint16 millimetres, 0 = invalid.

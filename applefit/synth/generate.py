@@ -173,7 +173,8 @@ def random_lighting(rng: np.random.Generator, up: np.ndarray, toward_camera: np.
         sky_rgb=np.clip(np.array([0.75, 0.85, 1.0]) * rng.uniform(0.8, 1.05) + rng.uniform(0, 0.2), 0, 1),
         noise_dn=rng.uniform(0.8, 3.5),
         blur_px=rng.uniform(0.35, 0.9),
-        dapple=0.0 if overcast else rng.uniform(0.0, 0.6),
+        dapple=0.0 if overcast else rng.uniform(0.0, 0.4),
+        shadows=not overcast,
     )
 
 
@@ -398,7 +399,7 @@ def make_scene(centers_m: np.ndarray, radii_m: np.ndarray, axes: np.ndarray | No
                             e2=np.array([0.0, -1.0, 0.0]), kind="foliage", variant=0, gaps=False))
     light = Lighting(sun_dir=_unit(np.array([0.3, -0.6, -0.7])), sun=0.9, sky=0.4, ground_bounce=0.1, up=up,
                      white_balance=np.ones(3), exposure=1.0, sky_rgb=np.array([0.8, 0.87, 1.0]), noise_dn=1.0,
-                     blur_px=0.5, dapple=0.0)
+                     blur_px=0.5, dapple=0.0, shadows=False)
     return Scene(apples, empty_leaves() if leaves is None else leaves, concat_capsules(caps), planes, light)
 
 

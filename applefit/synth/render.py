@@ -534,6 +534,11 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
         g = cv2.GaussianBlur(g, (0, 0), 1.2)
         g = 1.0 / (1.0 + np.exp(-4.0 * g / (g.std() + 1e-6)))
         dapple = cv2.resize(1.0 - scene.lighting.dapple * g, (w, h), interpolation=cv2.INTER_LINEAR).ravel()
+    if scene.lighting.shadows and scene.lighting.sun > 0:
+        fg = np.flatnonzero(cat >= _CAT_APPLE)
+        if len(fg):
+            pts = zbuf[fg, None] * np.stack([dxf[fg], dyf[fg], np.ones(len(fg))], axis=1)
+            dapple[fg] *= 1.0 - 0.85 * sun_shadow(scene, pts)
     # Cheap canopy occlusion: what lies well behind nearby foreground (inside the canopy) gets less light.
     # Computed at 1/4 resolution with a round window, then smoothed, so it leaves no blocky halos.
     zf = np.where(sky, 50.0, zbuf).astype(np.float32).reshape(h, w)
@@ -565,6 +570,70 @@ def _noise_bank() -> np.ndarray:
     if not _NOISE_BANK:
         _NOISE_BANK.append(np.random.default_rng(12345).standard_normal(3 * 2**20, dtype=np.float32))
     return _NOISE_BANK[0]
+
+
+def depth_only(scene: Scene, k: CameraIntrinsics) -> np.ndarray:
+    """Nearest depth (H*W,) of the scene's apples, leaves and capsules (no planes), inf = nothing."""
+    h, w = k.shape
+    dxf, dyf, _ = _pixel_grid(k)
+    zbuf = np.full(h * w, np.inf)
+    ap, lv, cp = scene.apples, scene.leaves, scene.capsules
+    if len(ap):
+        boxes = _bbox(_box_corners(ap.center, apple_bound_radius(ap)), k)
+        for i in range(len(ap)):
+            _, x, y = _fragments(boxes[i:i + 1])
+            pix = y * w + x
+            t = apple_hit(ap, i, dxf[pix], dyf[pix])[0]
+            zbuf[pix] = np.minimum(zbuf[pix], t)
+    if len(lv):
+        e2 = np.cross(lv.normal, lv.midrib)
+        half = np.stack([lv.midrib * lv.length[:, None] / 2, e2 * lv.width[:, None] / 2], axis=1)
+        corners = lv.center[:, None, :] + np.einsum("cj,ljk->lck", np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float), half)
+        li, x, y = _fragments(_bbox(corners, k))
+        pix = y * w + x
+        idx, t = _hit_leaves(dxf[pix].astype(np.float32), dyf[pix].astype(np.float32), li, _leaf_table(lv))[:2]
+        np.minimum.at(zbuf, pix[idx], t)
+    if len(cp):
+        ends = np.concatenate([_box_corners(cp.a, cp.radius), _box_corners(cp.b, cp.radius)], axis=1)
+        ci, x, y = _fragments(_bbox(ends, k))
+        pix = y * w + x
+        t = _hit_capsules(dxf[pix], dyf[pix], ci, cp)
+        hit = np.isfinite(t)
+        np.minimum.at(zbuf, pix[hit], t[hit])
+    return zbuf
+
+
+def sun_shadow(scene: Scene, points: np.ndarray, *, size: int = 320, distance_m: float = 40.0) -> np.ndarray:
+    """1.0 where camera-frame ``points`` (K, 3) are in the shadow of an apple, leaf or branch, else 0.0.
+
+    A shadow map: the casters rendered from a camera far away towards the sun (nearly
+    orthographic), framing the points; a point is shadowed if something lies between it
+    and the sun by more than a small bias.
+    """
+    li = scene.lighting
+    l_dir = li.sun_dir / np.linalg.norm(li.sun_dir)
+    centre = points.mean(axis=0)
+    z_s = -l_dir
+    hint = li.up if abs(float(li.up @ z_s)) < 0.95 else np.array([1.0, 0.0, 0.0])
+    x_s = np.cross(hint, z_s)
+    x_s /= np.linalg.norm(x_s)
+    y_s = np.cross(z_s, x_s)
+    rot = np.stack([x_s, y_s, z_s])  # rows: light-camera axes in the camera frame
+    origin = centre + l_dir * distance_m
+    light_from_cam = np.eye(4)
+    light_from_cam[:3, :3] = rot
+    light_from_cam[:3, 3] = -rot @ origin
+    q = (points - origin) @ rot.T
+    a, b = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
+    span = max(float(np.ptp(a)), float(np.ptp(b)), 1e-6) * 1.02
+    f = (size - 2) / span
+    k_s = CameraIntrinsics(fx=f, fy=f, cx=1.0 - float(a.min()) * f, cy=1.0 - float(b.min()) * f, width=size, height=size)
+    zmap = depth_only(scene.transformed(light_from_cam), k_s)
+    u = np.clip(np.round(a * f + k_s.cx).astype(np.int64), 0, size - 1)
+    v = np.clip(np.round(b * f + k_s.cy).astype(np.int64), 0, size - 1)
+    texel_m = q[:, 2] / f  # size of one shadow-map texel at the point
+    bias = 0.006 + 2.0 * texel_m
+    return (zmap[v * size + u] < q[:, 2] - bias).astype(np.float32)
 
 
 def camera_response(rgb_linear: np.ndarray, scene: Scene, rng: np.random.Generator) -> np.ndarray:

@@ -118,6 +118,7 @@ class Lighting:
     noise_dn: float  # image read noise, digital numbers (0-255)
     blur_px: float  # optical softness
     dapple: float  # 0-1 strength of canopy light/shadow pattern
+    shadows: bool = True  # cast sun shadows of apples, leaves and branches (shadow map)
 
 
 @dataclass(slots=True)
