@@ -130,8 +130,9 @@ def run(args: argparse.Namespace) -> int:
 
     bag = out / "tree_row.mcap"
     print(f"\n== synthetic bag: {args.bag_frames} frames along a tree row ==")
-    info = write_synthetic_bag(bag, frames=args.bag_frames, seed=args.seed, overwrite=True)
-    print(f"bag: {bag} ({getattr(info, 'apples', '?')} apples in the row)")
+    # The tree-row renderer has the full D435 noise model, so the report's precision limit applies.
+    info = write_synthetic_bag(bag, frames=args.bag_frames, seed=args.seed, renderer="treerow", overwrite=True)
+    print(f"bag: {bag} ({len(info.apple_ids)} apples come into view, {info.duration_s:.1f} s)")
     mode = "model" if pipeline is not None else "gt"
     summary = run_bag(bag, out / "run", mode=mode)
     print(summary.text())
