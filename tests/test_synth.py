@@ -272,3 +272,19 @@ def test_stereo_shadow_and_flying_pixels_at_a_sphere_edge():
     dist = np.hypot(u - K.cx, v - K.cy)
     silhouette_px = K.fx * r / np.sqrt(0.5**2 - r**2)
     assert np.abs(dist - silhouette_px).max() < 3  # only at the silhouette
+
+
+def test_sun_shadow_of_a_leaf_on_an_apple():
+    from applefit.synth.render import sun_shadow
+
+    c, r = np.array([0.0, 0.0, 1.0]), 0.04
+    leaf = random_leaves(np.random.default_rng(0), np.array([[-0.05, -0.12, 1.0]]))
+    leaf.normal[:] = [0.0, -1.0, 0.0]  # horizontal, 8 cm above the apple's top, covering x < 0
+    leaf.midrib[:] = [1.0, 0.0, 0.0]
+    leaf.length[:] = 0.10
+    leaf.width[:] = 0.08
+    scene = make_scene(c, r, leaves=leaf)
+    scene.lighting.sun_dir = np.array([0.0, -1.0, 0.0])  # sun straight above
+    top = np.array([[-0.02, -np.sqrt(r**2 - 0.02**2), 1.0],  # under the leaf
+                    [0.03, -np.sqrt(r**2 - 0.03**2), 1.0]])  # beside it (the leaf ends at x = 0)
+    np.testing.assert_array_equal(sun_shadow(scene, top), [1.0, 0.0])

@@ -98,7 +98,8 @@ def _hit_spheroid(dx: np.ndarray, dy: np.ndarray, center: np.ndarray, rot: np.nd
     return np.where((disc >= 0.0) & (t > NEAR_M), t, np.inf)
 
 
-def _hit_mesh(dx: np.ndarray, dy: np.ndarray, center: np.ndarray, rot: np.ndarray, scale: float):
+def _hit_mesh(dx: np.ndarray, dy: np.ndarray, center: np.ndarray, rot: np.ndarray,
+              scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rays against the YCB scan placed at ``center`` with rotation ``rot`` and scale (caliper radius)."""
     d = np.stack([dx, dy, np.ones_like(dx)], axis=1)
     o = np.broadcast_to(rot.T @ (-center) / scale, d.shape)
@@ -123,7 +124,8 @@ def _leaf_table(lv: Leaves) -> np.ndarray:
     return np.vstack([lv.normal.T, lv.midrib.T, e2.T, np.array(dots), 1.0 / lv.length, lv.width]).astype(np.float32)
 
 
-def _hit_leaves(dx, dy, inst, table: np.ndarray):
+def _hit_leaves(dx: np.ndarray, dy: np.ndarray, inst: np.ndarray,
+                table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Plane-and-outline test of rays against leaves ``inst``.
 
     Returns (hit index into the inputs, t, q along the midrib 0 base .. 1 tip, w / width, d.n).
@@ -143,7 +145,7 @@ def _hit_leaves(dx, dy, inst, table: np.ndarray):
     return idx, t[idx].astype(np.float64), q[idx], wr[idx], dn[idx]
 
 
-def _hit_capsules(dx, dy, inst, cp: Capsules):
+def _hit_capsules(dx: np.ndarray, dy: np.ndarray, inst: np.ndarray, cp: Capsules) -> np.ndarray:
     """Rays against capsules ``inst`` (cylinder a-b of radius r with round ends); returns t."""
     a, b, r = cp.a[inst], cp.b[inst], cp.radius[inst]
     ab = b - a
@@ -231,7 +233,8 @@ def apple_bound_radius(apples: Apples) -> np.ndarray:
     return r * 1.01
 
 
-def apple_hit(apples: Apples, i: int, dx: np.ndarray, dy: np.ndarray):
+def apple_hit(apples: Apples, i: int, dx: np.ndarray,
+              dy: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
     """Rays against apple ``i``: (t, extra) where extra is mesh data (prim, bary, normal) or None."""
     if apples.shape[i] == "ycb":
         t, prim, bary, nrm = _hit_mesh(dx, dy, apples.center[i], apples.rot[i], float(apples.semi[i, 0]))
