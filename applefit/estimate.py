@@ -254,12 +254,15 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
         if stem is not None:
             cal = caliper_circle(outline, pts, k, cone_axis=cone, stem_axis=stem, edge_px=cfg.caliper_edge_px)
             out.caliper_center, out.caliper_radius = cal.center, cal.radius_m
-            # The caliper needs both sides of the fruit across the axis: on an occluded mask (low fill)
-            # the enclosing circle, which keeps any surviving extremes, is the safer silhouette.
-            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill:
-                sil, sil_name = cal, "caliper"
-            else:
+            if not np.isfinite(cal.radius_m):
                 out.caliper_axis_source = "none"
+            # The caliper needs both sides of the fruit across the axis: on an occluded mask (low fill)
+            # the enclosing circle, which keeps any surviving extremes, is the safer silhouette. A
+            # round silhouette (caliper within caliper_min_gain_px of the circle) is measured better
+            # by the circle, which uses every direction.
+            gain_px = (pc.radius_m - cal.radius_m) / np.linalg.norm(pc.center) * k.fx
+            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill and gain_px >= cfg.caliper_min_gain_px:
+                sil, sil_name = cal, "caliper"
     sil_sigma = (_silhouette_sigma(sil, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx)
                  if np.isfinite(sil.radius_m) else math.nan)
 

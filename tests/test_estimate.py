@@ -215,7 +215,7 @@ def test_options_reach_the_fit():
     (e,) = estimate_apples(depth, K, [mask], radius_max_m=0.035)
     assert e.sphere_status == "radius_at_max" and e.sphere_radius == pytest.approx(0.035)
     # a sphere held at the bound is a constraint, not a measurement: the silhouette decides
-    assert e.method == "caliper" and "outside the prior" in e.method_reason
+    assert e.method == "circle_pc" and "outside the prior" in e.method_reason  # round: the circle
     assert e.radius == pytest.approx(0.04, abs=5e-4)
 
 
