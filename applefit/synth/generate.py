@@ -172,7 +172,7 @@ def random_lighting(rng: np.random.Generator, up: np.ndarray, toward_camera: np.
         exposure=rng.uniform(0.7, 1.4),
         sky_rgb=np.clip(np.array([0.75, 0.85, 1.0]) * rng.uniform(0.8, 1.05) + rng.uniform(0, 0.2), 0, 1),
         noise_dn=rng.uniform(0.8, 3.5),
-        blur_px=rng.uniform(0.35, 0.9),
+        blur_px=rng.uniform(1.0, 2.0) if rng.random() < 0.12 else rng.uniform(0.35, 0.9),  # sometimes out of focus
         dapple=0.0 if overcast else rng.uniform(0.0, 0.4),
         shadows=not overcast,
     )
