@@ -7,6 +7,7 @@ gives identical arrays.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -486,8 +487,9 @@ class TreeRow:
             Plane(origin=np.array([0.0, ground_y, 0.0]), e1=e1, e2=np.array([0.0, 0.0, 1.0]), kind="ground",
                   variant=int(rng.integers(0, 6)), texel_m=0.006, tint=rng.uniform(0.85, 1.15, 3)),
         ]
-        self.scene = Scene(apples, leaves, concat_capsules(caps), planes,
-                           random_lighting(rng, up, np.array([0.0, 0.0, -1.0])))
+        # No image-space dapple here: it would not move with the scene between views (cast shadows do).
+        light = replace(random_lighting(rng, up, np.array([0.0, 0.0, -1.0])), dapple=0.0)
+        self.scene = Scene(apples, leaves, concat_capsules(caps), planes, light)
 
     @property
     def n_apples(self) -> int:
