@@ -9,7 +9,7 @@ Needs the train extra (torch + ultralytics, .venv-train) and the trained .pt wei
 Renders synthetic frames (seeds 300000+, never used for training), stores each as a JPEG
 (quality 92, to keep the fixtures small; the JPEG-decoded pixels are the reference input),
 runs ``YOLO.predict`` on the decoded BGR image at the models' size with the predict
-defaults conf=0.25, iou=0.7, and saves boxes, scores, keypoints and masks (resized to the
+defaults conf=0.25, iou=0.7 and ``rect=False`` (square letterbox, as the fixed-size export), and saves boxes, scores, keypoints and masks (resized to the
 image with ultralytics' own ``scale_masks``, > 0.5, then ``np.packbits``) in
 tests/fixtures/detect/parity.npz.
 """
@@ -65,8 +65,11 @@ def main() -> int:
                     [cv2.IMWRITE_JPEG_QUALITY, 92])
         bgr = cv2.imread(str(args.out / name))  # the decoded pixels are the reference input
         h, w = bgr.shape[:2]
-        rs = seg.predict(bgr, imgsz=args.imgsz, conf=conf, iou=iou, verbose=False, device="cpu")[0]
-        rp = pose.predict(bgr, imgsz=args.imgsz, conf=conf, iou=iou, verbose=False, device="cpu")[0]
+        # rect=False: square letterbox, the input of the fixed-size ONNX export. (For .pt weights
+        # YOLO.predict defaults to rect=True, a minimum-rectangle 320x256 input: another image.)
+        kw = dict(imgsz=args.imgsz, conf=conf, iou=iou, verbose=False, device="cpu", rect=False)
+        rs = seg.predict(bgr, **kw)[0]
+        rp = pose.predict(bgr, **kw)[0]
         if rs.masks is not None and len(rs.boxes):
             masks = ops.scale_masks(rs.masks.data[None].float(), (h, w))[0] > 0.5
             masks = masks.cpu().numpy()

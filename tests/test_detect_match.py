@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from applefit.detect import Letterbox, box_iou, match_pose_to_masks, nms
-from applefit.detect.decode import masks_to_orig
+from applefit.detect.decode import decode_masks
 from applefit.detect.labels import keep_instances, mask_boxes, mask_to_polygon, pose_lines, segment_lines
 from applefit.errors import InputError
 
@@ -110,15 +110,27 @@ def test_letterbox_matches_ultralytics_arithmetic() -> None:
     assert lb5.input_shape == (256, 320) and lb5.top == 8
 
 
-def test_masks_to_orig_upsamples_2x_like_float_bilinear() -> None:
-    lb = Letterbox.compute((120, 160), (80, 80))  # content 80x60 at top 10
-    m = np.zeros((1, 80, 80), bool)
-    m[0, 20:40, 30:50] = True  # content rows 10..29
-    full = masks_to_orig(m, lb)
-    assert full.shape == (1, 120, 160)
-    # Reference: float bilinear with half-pixel centres (torch interpolate semantics), > 0.5.
-    ref = cv2.resize(m[0, 10:70].astype(np.float32), (160, 120), interpolation=cv2.INTER_LINEAR) > 0.5
-    assert np.array_equal(full[0], ref)
+@pytest.mark.parametrize("orig_shape", [(120, 160), (48, 64), (97, 131)])
+def test_box_wise_mask_decoding_equals_the_full_frame_computation(orig_shape: tuple[int, int]) -> None:
+    """decode_masks works per box; the reference resamples whole frames as ultralytics does."""
+    rng = np.random.default_rng(3)
+    lb = Letterbox.compute(orig_shape, (64, 64))
+    protos = rng.normal(size=(32, 16, 16)).astype(np.float32)
+    coeffs = rng.normal(size=(6, 32)).astype(np.float32)
+    xy = rng.uniform(-4, 60, size=(6, 2))
+    boxes = np.concatenate([xy, xy + rng.uniform(3, 30, size=(6, 2))], axis=1).astype(np.float32)
+    masks, nonempty = decode_masks(protos, coeffs, boxes, lb)
+    logits = (coeffs @ protos.reshape(32, -1)).reshape(6, 16, 16)
+    h, w = orig_shape
+    nh, nw = lb.resized_shape
+    for k in range(6):
+        up = cv2.resize(logits[k], (64, 64), interpolation=cv2.INTER_LINEAR) > 0
+        rows, cols = np.arange(64)[:, None], np.arange(64)[None, :]
+        up &= (cols >= boxes[k, 0]) & (cols < boxes[k, 2]) & (rows >= boxes[k, 1]) & (rows < boxes[k, 3])
+        assert nonempty[k] == up.any()
+        content = up[lb.top : lb.top + nh, lb.left : lb.left + nw].astype(np.float32)
+        ref = cv2.resize(content, (w, h), interpolation=cv2.INTER_LINEAR) > 0.5
+        assert (ref != masks[k]).sum() <= 2, f"mask {k}: {(ref != masks[k]).sum()} pixels differ"
 
 
 def test_polygon_labels_refill_the_mask_even_when_split() -> None:

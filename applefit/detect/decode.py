@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from applefit.detect.preprocess import Letterbox
@@ -114,55 +113,93 @@ def select(pred: np.ndarray, *, nc: int, conf: float, iou: float, max_det: int,
     return boxes[keep], score[keep], best[keep], extra[keep]
 
 
-def masks_at_input(protos: np.ndarray, coeffs: np.ndarray, boxes_in: np.ndarray,
-                   input_shape: tuple[int, int]) -> np.ndarray:
-    """(N, H_in, W_in) bool masks at network input size: bilinear-upsampled logits > 0, cropped to the box.
+@dataclass(frozen=True, slots=True)
+class _Linear1D:
+    """Bilinear resampling weights along one axis, torch ``interpolate(align_corners=False)`` semantics.
 
-    The crop keeps columns x with x1 <= x < x2 and rows y1 <= y < y2 (pixel indices), as ultralytics.
+    Output index o samples input coordinate (o + offset + 0.5) * in / out - 0.5 (clamped to >= 0)
+    between input indices i0 and i1 = min(i0 + 1, n_in - 1) with weights w0, w1.
+    """
+
+    i0: np.ndarray
+    i1: np.ndarray
+    w0: np.ndarray
+    w1: np.ndarray
+
+    @classmethod
+    def make(cls, n_out: int, n_in: int, *, out_offset: int = 0, in_offset: int = 0) -> _Linear1D:
+        o = np.arange(n_out, dtype=np.float64)
+        src = np.maximum((o + 0.5) * (n_in / n_out) - 0.5, 0.0)
+        i0 = np.floor(src).astype(np.int64)
+        w1 = src - i0
+        i1 = np.minimum(i0 + 1, n_in - 1)
+        i0 = np.minimum(i0, n_in - 1)
+        return cls(i0 + in_offset, i1 + in_offset, 1.0 - w1, w1)
+
+    def matrix(self, rows: slice, lo: int, hi: int) -> np.ndarray:
+        """Dense (len(rows), hi - lo) weights of outputs ``rows`` on inputs [lo, hi); others dropped."""
+        i0, i1, w0, w1 = self.i0[rows], self.i1[rows], self.w0[rows], self.w1[rows]
+        m = np.zeros((len(i0), hi - lo))
+        r = np.arange(len(i0))
+        ok0 = (i0 >= lo) & (i0 < hi)
+        ok1 = (i1 >= lo) & (i1 < hi)
+        np.add.at(m, (r[ok0], i0[ok0] - lo), w0[ok0])
+        np.add.at(m, (r[ok1], i1[ok1] - lo), w1[ok1])
+        return m
+
+
+def _box_range(lo: float, hi: float, n: int) -> tuple[int, int]:
+    """Pixel indices i with lo <= i < hi, clipped to [0, n): the crop of ultralytics ``crop_mask``."""
+    a = min(max(int(np.ceil(lo)), 0), n)
+    b = min(max(int(np.ceil(hi)), 0), n)
+    return a, max(a, b)
+
+
+def decode_masks(protos: np.ndarray, coeffs: np.ndarray, boxes_in: np.ndarray, lb: Letterbox
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(N, h, w) bool masks in original pixels and an (N,) "mask not empty at input size" flag.
+
+    Same result as ultralytics' default path: logits = coefficients @ prototypes, bilinearly
+    upsampled to the input size, > 0 (sigmoid > 0.5), cropped to the box; then the letterbox
+    content is bilinearly resized to the image and thresholded at 0.5 (``scale_masks``).
+    Computed per detection on its box only, with exact separable bilinear weights, so the
+    cost grows with the apples' area instead of N full frames.
     """
     n = coeffs.shape[0]
-    ih, iw = input_shape
-    if n == 0:
-        return np.zeros((0, ih, iw), dtype=bool)
-    c, mh, mw = protos.shape
-    logits = (coeffs.astype(np.float32) @ protos.reshape(c, -1).astype(np.float32)).reshape(n, mh, mw)
-    # cv2.resize of an (h, w, n) stack resamples all masks at once; its bilinear kernel with
-    # half-pixel centres and edge clamping is the one of torch's interpolate(align_corners=False).
-    up = _resize_stack(logits, (ih, iw)) > 0.0
-    cols = np.arange(iw, dtype=np.float32)
-    rows = np.arange(ih, dtype=np.float32)
-    in_x = (cols[None, :] >= boxes_in[:, 0:1]) & (cols[None, :] < boxes_in[:, 2:3])
-    in_y = (rows[None, :] >= boxes_in[:, 1:2]) & (rows[None, :] < boxes_in[:, 3:4])
-    return up & in_y[:, :, None] & in_x[:, None, :]
-
-
-def _resize_stack(stack: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Bilinear resize of (N, h, w) to (N, H, W); OpenCV handles at most 512 channels per call."""
-    n = stack.shape[0]
-    out = np.empty((n, *shape), dtype=stack.dtype)
-    for s in range(0, n, 512):
-        chunk = np.ascontiguousarray(stack[s : s + 512].transpose(1, 2, 0))
-        r = cv2.resize(chunk, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
-        out[s : s + 512] = r.reshape(shape[0], shape[1], -1).transpose(2, 0, 1)
-    return out
-
-
-def masks_to_orig(masks_in: np.ndarray, lb: Letterbox) -> np.ndarray:
-    """(N, h, w) bool masks in original pixels from input-size masks (ultralytics ``scale_masks`` then > 0.5).
-
-    The binary masks are resampled as uint8 0/255 (fast SIMD path) and kept where > 128: for the
-    usual 2x or 1x scale this equals float resampling with > 0.5 exactly (a tie of 0.5 gives 127.5,
-    rounded to 128, and stays off), elsewhere it differs only for values within 1/510 of 0.5.
-    """
-    n = masks_in.shape[0]
     h, w = lb.orig_shape
+    out = np.zeros((n, h, w), dtype=bool)
+    nonempty = np.zeros(n, dtype=bool)
     if n == 0:
-        return np.zeros((0, h, w), dtype=bool)
+        return out, nonempty
+    c, mh, mw = protos.shape
+    ih, iw = lb.input_shape
     nh, nw = lb.resized_shape
-    content = masks_in[:, lb.top : lb.top + nh, lb.left : lb.left + nw]
-    if content.shape[1:] == (h, w):
-        return content.copy()
-    return _resize_stack(content.astype(np.uint8) * np.uint8(255), (h, w)) > 128
+    # Step 1 (prototypes -> input) and step 2 (input content -> image) weights, once per frame.
+    up_y, up_x = _Linear1D.make(ih, mh), _Linear1D.make(iw, mw)
+    dn_y = _Linear1D.make(h, nh, in_offset=lb.top)
+    dn_x = _Linear1D.make(w, nw, in_offset=lb.left)
+    for k in range(n):  # loop over detections; each step is a few small matrix products
+        r0, r1 = _box_range(boxes_in[k, 1], boxes_in[k, 3], ih)
+        c0, c1 = _box_range(boxes_in[k, 0], boxes_in[k, 2], iw)
+        if r1 <= r0 or c1 <= c0:
+            continue
+        pr0, pr1 = int(up_y.i0[r0]), int(up_y.i1[r1 - 1]) + 1
+        pc0, pc1 = int(up_x.i0[c0]), int(up_x.i1[c1 - 1]) + 1
+        logits = coeffs[k].astype(np.float32) @ protos[:, pr0:pr1, pc0:pc1].reshape(c, -1).astype(np.float32)
+        logits = logits.reshape(pr1 - pr0, pc1 - pc0).astype(np.float64)
+        box = (up_y.matrix(slice(r0, r1), pr0, pr1) @ logits @ up_x.matrix(slice(c0, c1), pc0, pc1).T) > 0.0
+        if not box.any():
+            continue
+        nonempty[k] = True
+        # Image rows/columns whose bilinear footprint touches the box (indices are monotonic).
+        ys = np.nonzero(((dn_y.i0 >= r0) & (dn_y.i0 < r1)) | ((dn_y.i1 >= r0) & (dn_y.i1 < r1)))[0]
+        xs = np.nonzero(((dn_x.i0 >= c0) & (dn_x.i0 < c1)) | ((dn_x.i1 >= c0) & (dn_x.i1 < c1)))[0]
+        if ys.size == 0 or xs.size == 0:
+            continue
+        sy, sx = slice(ys[0], ys[-1] + 1), slice(xs[0], xs[-1] + 1)
+        val = dn_y.matrix(sy, r0, r1) @ box.astype(np.float64) @ dn_x.matrix(sx, c0, c1).T
+        out[k, sy, sx] = val > 0.5
+    return out, nonempty
 
 
 def decode_segment(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, conf: float, iou: float,
@@ -170,11 +207,10 @@ def decode_segment(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, conf: f
     """Detections with masks from a segment model's (output0, protos)."""
     pred, protos = _split_segment_outputs(outputs)
     boxes, scores, classes, coeffs = select(pred[0], nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=end2end)
-    m_in = masks_at_input(protos[0], coeffs, boxes, lb.input_shape)
-    keep = m_in.any(axis=(1, 2))  # ultralytics drops detections whose cropped mask is empty
-    m_in, boxes, scores, classes = m_in[keep], boxes[keep], scores[keep], classes[keep]
-    return Detections(boxes=lb.boxes_to_orig(boxes), scores=scores.astype(np.float32), classes=classes,
-                      masks=masks_to_orig(m_in, lb))
+    masks, keep = decode_masks(protos[0], coeffs, boxes, lb)
+    # ultralytics drops detections whose cropped mask is empty at input size
+    return Detections(boxes=lb.boxes_to_orig(boxes[keep]), scores=scores[keep].astype(np.float32),
+                      classes=classes[keep], masks=masks[keep])
 
 
 def decode_pose(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, kpt_shape: tuple[int, int], conf: float,

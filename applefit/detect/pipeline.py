@@ -189,15 +189,12 @@ def _model_path(value: str, default: Path, base: Path) -> Path:
 
 
 def _geometry_options(path: str | Path | None) -> dict[str, Any]:
-    """Non-default ``geometry:`` parameters of the YAML file, passed to estimate_apples as options."""
+    """The ``geometry:`` section of the YAML file as estimate_apples options (none: its defaults)."""
     if path is None:
         return {}
     from applefit.geometry.config import GeometryConfig
 
-    cfg = load_section(GeometryConfig, "geometry", path)
-    default = GeometryConfig()
-    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
-            if getattr(cfg, f.name) != getattr(default, f.name)}
+    return {"config": load_section(GeometryConfig, "geometry", path)}
 
 
 __all__ = ["BUNDLED_POSE", "BUNDLED_SEG", "DetectConfig", "Pipeline", "PipelineResult"]

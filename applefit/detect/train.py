@@ -75,6 +75,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(_train_step=_run_fit)
 
+    v = sub.add_parser("eval", help="held-out metrics: ultralytics val (mAP50) + applefit recall (ONNX)")
+    v.add_argument("--root", type=Path, default=Path("datasets/apples"), help="dataset with a test split")
+    v.add_argument("--seg", type=Path, default=Path("runs/train/apple_seg/weights/best.pt"))
+    v.add_argument("--pose", type=Path, default=Path("runs/train/apple_pose/weights/best.pt"))
+    v.add_argument("--seg-onnx", type=Path, default=None, help="default: the bundled model")
+    v.add_argument("--imgsz", type=int, default=320)
+    v.add_argument("--frames", type=int, default=200, help="test frames for the recall (seeds 200000+)")
+    v.add_argument("--json", type=Path, default=Path("runs/eval.json"))
+    v.set_defaults(_train_step=_run_eval)
+
     e = sub.add_parser("export", help="export a trained .pt to ONNX (fixed input size, opset 17)")
     e.add_argument("weights", type=Path)
     e.add_argument("--imgsz", type=int, default=320)
@@ -226,6 +236,43 @@ def _run_fit(args: argparse.Namespace) -> int:
     print(f"trained in {(time.time() - t0) / 60:.1f} min: {best}")
     out = export_onnx(best, imgsz=args.imgsz, to=args.export_to)
     print(f"exported {out}")
+    return 0
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    """mAP50 of boxes, masks and keypoints (OKS) by ultralytics' own validator on the test split, and
+    applefit's recall of apples >= 30 % visible with the ONNX model on the same held-out frames."""
+    from applefit.detect.evaluate import evaluate_frames
+    from applefit.detect.model import YoloModel
+    from applefit.detect.pipeline import BUNDLED_SEG
+    from applefit.synth import render_frame
+
+    ul = _ultralytics()
+    out: dict[str, Any] = {}
+    for task, weights in (("segment", args.seg), ("pose", args.pose)):
+        data = Path(args.root) / f"{task}.yaml"
+        if "test:" not in data.read_text():
+            raise InputError(f"{data} has no test split: run 'applefit train data --root {args.root} --train 0 "
+                             "--val 0 --test 200'")
+        m = ul.YOLO(str(weights)).val(data=str(data.resolve()), split="test", imgsz=args.imgsz, batch=16,
+                                      plots=False, device="cpu", workers=0, verbose=False,
+                                      project=str(Path("runs/val").resolve()), name=task, exist_ok=True)
+        res = {"box_map50": float(m.box.map50), "box_map50_95": float(m.box.map),
+               "box_precision": float(m.box.mp), "box_recall": float(m.box.mr)}
+        if task == "segment":
+            res |= {"mask_map50": float(m.seg.map50), "mask_map50_95": float(m.seg.map)}
+        else:
+            res |= {"kpt_oks_map50": float(m.pose.map50), "kpt_oks_map50_95": float(m.pose.map)}
+        out[task] = res
+        print(task, json.dumps(res))
+    seg = YoloModel(args.seg_onnx or BUNDLED_SEG, task="segment")
+    stats = evaluate_frames(seg, (render_frame(SEED_BASE["test"] + i) for i in range(args.frames)), min_visible=0.3)
+    out["recall_onnx"] = {"frames": args.frames, "apples_ge_30pct_visible": stats.n_truth,
+                          "box_recall": stats.box_recall, "mask_recall": stats.mask_recall,
+                          "precision": stats.precision, "median_mask_iou": float(np.median(stats.mask_ious))}
+    print("recall_onnx", json.dumps(out["recall_onnx"]))
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(out, indent=1))
     return 0
 
 
