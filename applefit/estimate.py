@@ -258,10 +258,10 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
                 out.caliper_axis_source = "none"
             # The caliper needs both sides of the fruit across the axis: on an occluded mask (low fill)
             # the enclosing circle, which keeps any surviving extremes, is the safer silhouette. A
-            # round silhouette (caliper within caliper_min_gain_px of the circle) is measured better
+            # round silhouette (caliper within caliper_min_gain of the circle) is measured better
             # by the circle, which uses every direction.
-            gain_px = (pc.radius_m - cal.radius_m) / np.linalg.norm(pc.center) * k.fx
-            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill and gain_px >= cfg.caliper_min_gain_px:
+            gain = (pc.radius_m - cal.radius_m) / pc.radius_m
+            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill and gain >= cfg.caliper_min_gain:
                 sil, sil_name = cal, "caliper"
     sil_sigma = (_silhouette_sigma(sil, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx)
                  if np.isfinite(sil.radius_m) else math.nan)

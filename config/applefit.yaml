@@ -32,7 +32,7 @@ geometry:
   assume_stem_up: true         # no visible keypoints: caliper across image-up (apples hang stem-up)
   caliper_edge_px: 0.33        # widen the caliper half-width by this many pixels
   caliper_min_fill: 0.5        # masks filling less of their enclosing circle use the circle instead
-  caliper_min_gain_px: 1.0     # ... and so do round silhouettes (caliper not 1 px narrower than the circle)
+  caliper_min_gain: 0.03       # ... and so do round silhouettes (caliper not 3 % narrower than the circle)
   max_disagreement_sigma: 3.0  # sphere further than this from the silhouette: left out
   shape_sigma_silhouette: 0.035  # shape term of the expected radius error (fraction of R): silhouette
   shape_sigma_sphere: 0.09     # ... and sphere fit (measured with applefit bench accuracy)

@@ -63,8 +63,9 @@ class GeometryConfig:
     caliper_edge_px: float = 0.33
     # Use the caliper only on masks filling at least this much of their enclosing circle.
     caliper_min_fill: float = 0.5
-    # ... and only when it is at least this many pixels narrower than the circle (else the fruit is round).
-    caliper_min_gain_px: float = 1.0
+    # ... and only when it is at least this fraction narrower than the circle (else the fruit is round
+    # and the circle, using every direction, is the more precise).
+    caliper_min_gain: float = 0.03
     # Drop the sphere from the recommendation when it disagrees with the silhouette by more than this.
     max_disagreement_sigma: float = 3.0
     # Shape term of the expected radius error, as a fraction of the radius: fruit are not
