@@ -19,6 +19,7 @@ bag_player:
     wait_timeout_s: 10.0
     start_delay_s: 0.0
     exit_when_done: true
+    linger_s: 2.0                    # keep running this long after the last message (reliable resends)
 
 apple_estimator:
   ros__parameters:
@@ -28,14 +29,14 @@ apple_estimator:
     ground_truth_topic: /applefit/ground_truth
     masks: model                     # model (detection pipeline) | gt (synthetic-bag ground truth: testing)
     config: ""                       # applefit parameter YAML (detect:, geometry:, tracker:); "" = defaults
-    qos_reliability: best_effort     # best_effort receives from reliable and best-effort publishers
+    qos_reliability: reliable        # reliable | best_effort (receives from both kinds, may lose frames)
     qos_depth: 5
     sync_slop_s: 0.015               # largest color/depth stamp difference in a pair, s
     sync_queue_size: 10
-    queue_size: 2                    # frames waiting for processing; beyond that the oldest is dropped
+    queue_size: 1                    # frames waiting for processing; beyond that the oldest is dropped
     marker_lifetime_s: 0.5
     publish_debug_image: true        # only rendered while someone subscribes
-    gt_wait_s: 1.0
+    gt_wait_s: 5.0                   # masks:=gt: how long a frame waits for its ground truth
     stats_period_s: 5.0
 
 apple_receiver:
@@ -45,3 +46,4 @@ apple_receiver:
     qos_reliability: reliable
     max_frames: 0                    # stop after this many frames (0 = never)
     idle_exit_s: 0.0                 # stop this long after the last message (0 = never)
+    latency_csv: ""                  # per-frame stamp/receipt/latency log ("" = off; used by applefit bench ros)

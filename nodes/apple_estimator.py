@@ -48,14 +48,16 @@ DEFAULTS: dict[str, Any] = {
     "ground_truth_topic": _T.ground_truth,
     "masks": "model",                  # model | gt (ground-truth masks of a synthetic bag: testing/evaluation)
     "config": "",                      # applefit parameter YAML (detect:, geometry:, tracker:); "" = defaults
-    "qos_reliability": "best_effort",  # best_effort receives from reliable and best-effort publishers
+    # reliable: no silent loss of large images (realsense-ros and bag players publish reliable);
+    # best_effort also receives from best-effort publishers but may lose frames under load.
+    "qos_reliability": "reliable",
     "qos_depth": 5,
     "sync_slop_s": 0.015,
     "sync_queue_size": 10,
-    "queue_size": 2,                   # frames waiting for the worker; beyond that the oldest is dropped
+    "queue_size": 1,                   # frames waiting for the worker; beyond that the oldest is dropped
     "marker_lifetime_s": 0.5,
     "publish_debug_image": True,
-    "gt_wait_s": 1.0,                  # in masks:=gt, how long to wait for a frame's ground truth
+    "gt_wait_s": 5.0,                  # in masks:=gt, how long a frame waits for its ground truth
     "stats_period_s": 5.0,
 }
 
@@ -103,9 +105,12 @@ class AppleEstimator(Node):
         self._lock = threading.Lock()
         self.intrinsics = None
         self.truth: OrderedDict[int, Any] = OrderedDict()
+        self._awaiting_gt: list[tuple[float, tuple[Any, Any, Any]]] = []
         self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(self.p["queue_size"])))
         self.counts = {"color": 0, "depth": 0, "info": 0, "pairs": 0, "dropped": 0, "processed": 0,
-                       "errors": 0, "no_camera_info": 0, "qos_incompatible": 0}
+                       "errors": 0, "no_camera_info": 0, "qos_incompatible": 0, "missed": 0, "truth": 0}
+        self._last_color_ns: int | None = None
+        self._color_period_ns = 0
         self.latencies_ms: list[float] = []
         self._warned_info = 0.0
         from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -132,7 +137,7 @@ class AppleEstimator(Node):
             # Small messages, needed for every frame: a deep history so none is overwritten while
             # the executor is busy (the frame queue, not this topic, decides what is dropped).
             self.subs.append(sub(String, self.p["ground_truth_topic"], self._on_truth,
-                                 qos(self.p["qos_reliability"], 100)))
+                                 qos("reliable", 100, latched=True)))
         # Results are small: a deep reliable history so a busy subscriber loses none of them.
         out_q = qos("reliable", 100)
 
@@ -152,6 +157,9 @@ class AppleEstimator(Node):
         except ImportError:
             log.info("applefit_msgs not importable: ~/apples (AppleArray) not published; ~/apples_json carries the same data")
         self._stop = threading.Event()
+        # The worker holds the GIL for long stretches of numpy glue; a shorter switch interval
+        # lets the executor thread take incoming images from DDS before its history overwrites them.
+        sys.setswitchinterval(0.0005)
         self.worker = threading.Thread(target=self._work, name="apple_estimator_worker", daemon=True)
         self.worker.start()
         self.stats_timer = self.create_timer(float(self.p["stats_period_s"]), self._log_stats)
@@ -171,7 +179,20 @@ class AppleEstimator(Node):
 
     def _on_color(self, msg: Any) -> None:
         self.counts["color"] += 1
+        self._guard("color", self._count_gap, msg)
         self._guard("color", self._push, 0, msg)
+
+    def _count_gap(self, msg: Any) -> None:
+        """Count frames lost before they reached the node (best-effort QoS, a busy executor) from stamp gaps."""
+        t = stamp_to_ns(msg.header.stamp)
+        last, period = self._last_color_ns, self._color_period_ns
+        if last is not None and t > last:
+            gap = t - last
+            if period and gap > 1.5 * period:
+                self.counts["missed"] += int(round(gap / period)) - 1
+            else:
+                self._color_period_ns = gap if not period else int(0.9 * period + 0.1 * gap)
+        self._last_color_ns = t
 
     def _on_depth(self, msg: Any) -> None:
         self.counts["depth"] += 1
@@ -185,12 +206,20 @@ class AppleEstimator(Node):
         self._guard("camera_info", set_info, msg)
 
     def _on_truth(self, msg: Any) -> None:
+        self.counts["truth"] += 1
+
         def add(m: Any) -> None:
             gt = decode_ground_truth(m.data)
             with self._lock:
                 self.truth[gt.stamp_ns] = gt
-                while len(self.truth) > 64:
+                while len(self.truth) > 256:
                     self.truth.popitem(last=False)
+            waiting, self._awaiting_gt = self._awaiting_gt, []
+            for since, it in waiting:
+                if stamp_to_ns(it[0].header.stamp) in self.truth:
+                    self._enqueue(it)
+                else:
+                    self._awaiting_gt.append((since, it))
         self._guard("ground_truth", add, msg)
 
     def _push(self, stream: int, msg: Any) -> None:
@@ -205,17 +234,34 @@ class AppleEstimator(Node):
                                               f"({self.counts['no_camera_info']} frames skipped so far)")
                 continue
             item = (cmsg, dmsg, self.intrinsics)
+            if self.p["masks"] == "gt" and stamp_to_ns(cmsg.header.stamp) not in self.truth:
+                # Topics are delivered independently (a reliable resend can lag by seconds):
+                # hold the frame until its ground truth is in, for at most gt_wait_s.
+                self._awaiting_gt.append((time.monotonic(), item))
+                self._expire_awaiting()
+                continue
+            self._enqueue(item)
+
+    def _expire_awaiting(self) -> None:
+        limit = time.monotonic() - float(self.p["gt_wait_s"])
+        while self._awaiting_gt and (self._awaiting_gt[0][0] < limit or len(self._awaiting_gt) > 100):
+            self._awaiting_gt.pop(0)
+            self.counts["errors"] += 1
+            self.get_logger().warning(f"no ground truth for a frame within gt_wait_s={self.p['gt_wait_s']} s "
+                                      "(masks:=gt): skipped", throttle_duration_sec=5.0)
+
+    def _enqueue(self, item: tuple[Any, Any, Any]) -> None:
+        try:
+            self.queue.put_nowait(item)
+        except queue.Full:
             try:
-                self.queue.put_nowait(item)
-            except queue.Full:
-                try:
-                    self.queue.get_nowait()  # drop the oldest: the newest frame matters most
-                except queue.Empty:
-                    pass
-                self.counts["dropped"] += 1
-                self.get_logger().warning(f"processing is behind: {self.counts['dropped']} frames dropped so far",
-                                          throttle_duration_sec=5.0)
-                self.queue.put_nowait(item)
+                self.queue.get_nowait()  # drop the oldest: the newest frame matters most
+            except queue.Empty:
+                pass
+            self.counts["dropped"] += 1
+            self.get_logger().warning(f"processing is behind: {self.counts['dropped']} frames dropped so far",
+                                      throttle_duration_sec=5.0)
+            self.queue.put_nowait(item)
 
     # -- worker thread ------------------------------------------------------------------------------
 
@@ -234,25 +280,17 @@ class AppleEstimator(Node):
                 self.get_logger().error(f"frame not processed: {type(exc).__name__}: {exc}",
                                         throttle_duration_sec=2.0)
 
-    def _truth_for(self, stamp: int) -> Any:
-        deadline = time.monotonic() + float(self.p["gt_wait_s"])
-        while True:
-            with self._lock:
-                gt = self.truth.get(stamp)
-            if gt is not None or time.monotonic() >= deadline:
-                return gt
-            time.sleep(0.005)
-
     def _process(self, cmsg: Any, dmsg: Any, k: Any) -> None:
-        gt = self._truth_for(stamp_to_ns(cmsg.header.stamp)) if self.p["masks"] == "gt" else None
-        if self.p["masks"] == "gt" and gt is None:
-            self.counts["errors"] += 1
-            self.get_logger().warning("no ground truth for a frame (masks:=gt): skipped", throttle_duration_sec=5.0)
-            return
-        frame = self.builder.build(cmsg, dmsg, k, color_topic=self.p["color_topic"],
-                                   depth_topic=self.p["depth_topic"], ground_truth=gt)
+        frame = self.builder.build(cmsg, dmsg, k, color_topic=self.p["color_topic"], depth_topic=self.p["depth_topic"])
         if frame is None:
             return
+        if self.p["masks"] == "gt":
+            with self._lock:
+                frame.ground_truth = self.truth.get(frame.stamp_ns)
+            if frame.ground_truth is None:
+                self.counts["errors"] += 1
+                self.get_logger().warning("no ground truth for a frame (masks:=gt): skipped", throttle_duration_sec=5.0)
+                return
         result = self.processor(frame)
         self._publish(frame, result, cmsg.header)
         self.counts["processed"] += 1
@@ -275,7 +313,10 @@ class AppleEstimator(Node):
         doc = json.loads(result.to_json())
         latency_ms = (time.time_ns() - stamp_to_ns(header.stamp)) * 1e-6
         doc["latency_ms"] = latency_ms
-        doc["dropped"] = self.counts["dropped"]
+        c = self.counts
+        doc["dropped"] = c["dropped"]
+        doc["counts"] = {"color": c["color"], "depth": c["depth"], "pairs": c["pairs"], "processed": c["processed"] + 1,
+                         "dropped": c["dropped"], "missed": c["missed"], "errors": c["errors"]}
         self.pub_json.publish(String(data=json.dumps(doc, separators=(",", ":"))))
         if self.pub_apples is not None:
             self.pub_apples.publish(self._apple_array(result, header))
@@ -349,10 +390,14 @@ class AppleEstimator(Node):
         return msg
 
     def _log_stats(self) -> None:
+        if self.p["masks"] == "gt":
+            self._expire_awaiting()
         c = self.counts
         lat = np.array(self.latencies_ms[-500:]) if self.latencies_ms else None
-        text = (f"color {c['color']}, depth {c['depth']}, pairs {c['pairs']}, processed {c['processed']}, "
-                f"dropped {c['dropped']}, errors {c['errors']}, unique apples {self.processor.tracker.unique_count}")
+        text = (f"color {c['color']}, depth {c['depth']}, truth {c['truth']}, pairs {c['pairs']}, processed {c['processed']}, "
+                f"dropped {c['dropped']} (queue) + {c['missed']} (never arrived), errors {c['errors']}, "
+                f"waiting {self.queue.qsize() + len(self._awaiting_gt)}, "
+                f"unique apples {self.processor.tracker.unique_count}")
         if lat is not None:
             if np.median(lat) < 60_000:
                 text += f", latency median {np.median(lat):.0f} ms p95 {np.percentile(lat, 95):.0f} ms"

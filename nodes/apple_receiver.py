@@ -25,6 +25,7 @@ DEFAULTS: dict[str, Any] = {
     "qos_reliability": "reliable",
     "max_frames": 0,          # stop after this many frames (0 = never)
     "idle_exit_s": 0.0,       # stop after this long without messages once some arrived (0 = never)
+    "latency_csv": "",        # also log per frame: stamp, receipt time, latency, drops ("" = off)
 }
 
 
@@ -42,6 +43,10 @@ class AppleReceiver(Node):
         from std_msgs.msg import String
 
         self.writer = ResultsCsvWriter(self.p["csv_path"]).open()
+        self.latency_file = None
+        if self.p["latency_csv"]:
+            self.latency_file = open(self.p["latency_csv"], "w", encoding="utf-8")  # noqa: SIM115 (closed in close())
+            self.latency_file.write("stamp_ns,received_ns,latency_ms,apples,frame,dropped,color_in,pairs,missed\n")
         ev = SubscriptionEventCallbacks(incompatible_qos=incompatible_qos_logger(self, f"subscription {self.p['apples_topic']}"))
         self.sub = self.create_subscription(String, self.p["apples_topic"], self._on_apples,
                                             qos(self.p["qos_reliability"], 50, node=self), event_callbacks=ev)
@@ -51,6 +56,7 @@ class AppleReceiver(Node):
 
     def _on_apples(self, msg: Any) -> None:
         self._last = time.monotonic()
+        received_ns = time.time_ns()
         try:
             doc = json.loads(msg.data)
             rows = [{k: v for k, v in a.items() if k in COLUMNS} for a in doc["apples"]]
@@ -62,9 +68,16 @@ class AppleReceiver(Node):
         self.rows += len(rows)
         if "latency_ms" in doc:
             self.latencies_ms.append(float(doc["latency_ms"]))
+        if self.latency_file is not None:
+            stamp = int(doc.get("stamp_ns", 0))
+            self.latency_file.write(f"{stamp},{received_ns},{(received_ns - stamp) * 1e-6:.3f},{len(rows)},"
+                                    f"{doc.get('frame', -1)},{doc.get('dropped', 0)},"
+                                    f"{doc.get('counts', {}).get('color', -1)},{doc.get('counts', {}).get('pairs', -1)},"
+                                    f"{doc.get('counts', {}).get('missed', 0)}\n")
+            self.latency_file.flush()
         for r in rows:
-            self.get_logger().debug(f"apple {r['ID']}: center ({r['X_m']:.3f}, {r['Y_m']:.3f}, {r['Z_m']:.3f}) m, "
-                                    f"radius {r['Radius_cm']} cm, theta {r['Theta_rad']}")
+            self.get_logger().debug(f"apple {r.get('ID')}: center ({r.get('X_m')}, {r.get('Y_m')}, {r.get('Z_m')}) m, "
+                                    f"radius {r.get('Radius_cm')} cm, theta {r.get('Theta_rad')}")
         if int(self.p["max_frames"]) and self.frames >= int(self.p["max_frames"]):
             self.done = True
 
@@ -74,6 +87,8 @@ class AppleReceiver(Node):
 
     def close(self) -> None:
         self.writer.close()
+        if self.latency_file is not None:
+            self.latency_file.close()
         log_info(self, f"{self.frames} frames, {self.rows} apples written to {self.p['csv_path']}")
 
 

@@ -38,6 +38,7 @@ DEFAULTS: dict[str, Any] = {
     "wait_timeout_s": 10.0,
     "start_delay_s": 0.0,
     "exit_when_done": True,
+    "linger_s": 2.0,                  # stay this long after the last message so reliable resends complete
 }
 
 
@@ -48,6 +49,9 @@ class BagPlayer(Node):
         self.done = False
         self.exit_code = 0
         self.published = 0
+        self.frames = 0
+        self._frames_t0: float | None = None
+        self._last_report = time.monotonic()
         if not self.p["bag"]:
             self.get_logger().error("parameter 'bag' is empty: pass -p bag:=PATH")
             self.done, self.exit_code = True, 2
@@ -88,7 +92,9 @@ class BagPlayer(Node):
             from rclpy.event_handler import PublisherEventCallbacks
 
             cb = PublisherEventCallbacks(incompatible_qos=incompatible_qos_logger(self, f"publisher {topic}"))
-            pub = self.pubs[topic] = self.create_publisher(ros_class(msgtype), topic, self.q, event_callbacks=cb)
+            # Ground truth is small and needed for every frame: latched, so a late subscriber still gets it.
+            profile = qos("reliable", 100, latched=True) if topic == self.p["ground_truth_topic"] else self.q
+            pub = self.pubs[topic] = self.create_publisher(ros_class(msgtype), topic, profile, event_callbacks=cb)
         return pub
 
     def _tick(self) -> None:
@@ -112,8 +118,8 @@ class BagPlayer(Node):
                         return
                     self.get_logger().warning(f"no subscriber after {waited:.1f} s: publishing anyway")
                 self._matched_at = now
-            # The subscribers' other endpoints (ground truth) match in the same moment; give them a breath.
-            if need and now - (self._matched_at or now) < 0.5:
+            # A publisher can see a subscriber shortly before that subscriber has matched it: settle.
+            if need and now - (self._matched_at or now) < 1.0:
                 return
             if waited < float(self.p["start_delay_s"]):
                 return
@@ -125,8 +131,10 @@ class BagPlayer(Node):
                     self._next = next(self._messages, None)
                     if self._next is None:
                         self.get_logger().info(f"bag done: {self.published} messages published")
-                        self.done = bool(self.p["exit_when_done"])
                         self.timer.cancel()
+                        if self.p["exit_when_done"]:
+                            # Exiting at once would drop samples a busy reliable reader has not acked yet.
+                            self._linger = self.create_timer(max(0.01, float(self.p["linger_s"])), self._finish)
                         return
                 topic, msgtype, t, msg = self._next
                 if self._t0_bag is None or t < self._last_t:
@@ -144,6 +152,9 @@ class BagPlayer(Node):
             self.get_logger().error(str(exc))
             self.done, self.exit_code = True, 1
 
+    def _finish(self) -> None:
+        self.done = True
+
     def _publish(self, topic: str, msgtype: str, msg: Any) -> None:
         try:
             out = to_ros(msg)
@@ -157,6 +168,15 @@ class BagPlayer(Node):
                 out.data = json.dumps(doc, separators=(",", ":"))
             self._publisher(topic, msgtype).publish(out)
             self.published += 1
+            if topic == self.p["color_topic"]:
+                self.frames += 1
+                now = time.monotonic()
+                if self._frames_t0 is None:
+                    self._frames_t0 = now
+                elif now - self._last_report >= 5.0:
+                    self._last_report = now
+                    self.get_logger().info(f"published {self.frames} frames, "
+                                           f"{(self.frames - 1) / (now - self._frames_t0):.1f} frames/s")
         except Exception as exc:  # noqa: BLE001 - one bad message must not stop the playback
             self.get_logger().warning(f"{topic}: message not published ({type(exc).__name__}: {exc})")
 

@@ -30,15 +30,17 @@ def declare(node: Node, defaults: Mapping[str, Any]) -> dict[str, Any]:
     return values
 
 
-def qos(reliability: str, depth: int, *, node: Node | None = None) -> QoSProfile:
-    """Keep-last QoS of the given reliability ("reliable" or "best_effort"), volatile."""
+def qos(reliability: str, depth: int, *, node: Node | None = None, latched: bool = False) -> QoSProfile:
+    """Keep-last QoS of the given reliability ("reliable" or "best_effort"); volatile unless ``latched``
+    (transient-local: a subscriber that joins late still gets the last ``depth`` messages)."""
     key = str(reliability).lower().replace("-", "_")
     if key not in RELIABILITY:
         if node is not None:
             node.get_logger().error(f"qos_reliability {reliability!r} unknown (reliable | best_effort); using reliable")
         key = "reliable"
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, int(depth)),
-                      reliability=RELIABILITY[key], durability=DurabilityPolicy.VOLATILE)
+                      reliability=RELIABILITY[key],
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
 def incompatible_qos_logger(node: Node, what: str, counter: Callable[[], None] | None = None) -> Callable[[Any], None]:
@@ -122,6 +124,11 @@ def run_node(factory: Callable[[], Node], argv: list[str] | None = None, *, mult
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 
+    import faulthandler
+    import signal
+
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack
     rclpy.init(args=argv)
     node = None
     try:
