@@ -16,7 +16,7 @@ import numpy as np
 from applefit.camera import CameraIntrinsics
 from applefit.config import from_mapping
 from applefit.errors import InputError
-from applefit.geometry.axis import stem_axis, thesis_theta
+from applefit.geometry.axis import axis_status, stem_axis, thesis_theta
 from applefit.geometry.circle import (CircleEstimate, caliper_circle, enclosing_circle_px, mask_outline, perspective_circle,
                                       thesis_circle)
 from applefit.geometry.cloud import (backproject, depth_gate, depth_to_metres, erode, mask_pixels,
@@ -307,8 +307,6 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
     if kp is not None and np.isfinite(out.radius):
         out.axis, out.axis_status, out.stem_point, out.base_point = stem_axis(kp, k, out.center, out.radius)
     elif kp is not None:
-        from applefit.geometry.axis import axis_status
-
         out.axis_status = axis_status(kp)
     return out
 
