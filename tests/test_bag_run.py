@@ -103,3 +103,30 @@ def test_bag_without_camera_topics_fails_before_writing(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "Topics found: /parameter_events" in err and "/topic [std_msgs/msg/String]" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_an_interrupted_run_keeps_every_finished_frame(bag, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "applefit", "run", str(bag[0]), "--out", str(out), "--masks", "gt",
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    csv = out / "apples.csv"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not csv.exists() or csv.read_text().count("\n") < 12):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    table = read_apples_csv(csv)
+    frames = sorted(set(table["frame"].tolist()))
+    assert frames == list(range(len(frames))) and 1 <= len(frames) < FRAMES
+    # Every frame in the CSV is complete and also in the results bag and the images.
+    msgs = list(iter_messages(out / "results.mcap"))
+    assert len(msgs) >= len(frames)
+    for f in frames:
+        assert len(msgs[f][3].apples) == int((table["frame"] == f).sum())
