@@ -185,21 +185,22 @@ def _plane_maps(pl: Plane, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]
     den_row = n @ kinv
     r1 = (on * pl.e1 - float(pl.origin @ pl.e1) * n) @ kinv
     r2 = (on * pl.e2 - float(pl.origin @ pl.e2) * n) @ kinv
-    u = np.arange(k.width, dtype=np.float64)[None, :]
-    v = np.arange(k.height, dtype=np.float64)[:, None]
-    den = den_row[0] * u + den_row[1] * v + den_row[2]
+    f32 = np.float32
+    u = np.arange(k.width, dtype=f32)[None, :]
+    v = np.arange(k.height, dtype=f32)[:, None]
+    # 1 / t is linear in (u, v): a row plus a column (float32 is plenty for the background).
+    inv_t = (f32(den_row[0] / on) * u + f32(den_row[2] / on)) + f32(den_row[1] / on) * v
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = on / den
-        ok = t > NEAR_M  # also False for NaN; inf (parallel rays) is a miss anyway
+        ok = (inv_t > 0) & (inv_t < f32(1.0 / NEAR_M))
         s0, s1, t0, t1 = pl.bounds
         if np.isfinite([s0, s1]).any():
-            sc = (r1[0] * u + r1[1] * v + r1[2]) / den
+            sc = ((f32(r1[0] / on) * u + f32(r1[2] / on)) + f32(r1[1] / on) * v) / inv_t
             ok &= (sc >= s0) & (sc <= s1)
         if np.isfinite([t0, t1]).any():
-            tc = (r2[0] * u + r2[1] * v + r2[2]) / den
+            tc = ((f32(r2[0] / on) * u + f32(r2[2] / on)) + f32(r2[1] / on) * v) / inv_t
             ok &= (tc >= t0) & (tc <= t1)
-    t = np.where(ok, t, np.inf).ravel()
-    return t, np.stack([r1 / pl.texel_m, r2 / pl.texel_m, den_row])
+        t = np.divide(f32(1.0), inv_t, where=ok, out=np.full(inv_t.shape, np.inf, f32))
+    return t.ravel(), np.stack([r1 / pl.texel_m, r2 / pl.texel_m, den_row])
 
 
 def _plane_depth_at(pl: Plane, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
@@ -397,11 +398,14 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
         albedo_tile, relief_tile = textures.plane_tile(pl.kind, pl.variant)
         albedo_tile = cv2.multiply(albedo_tile, tuple(float(x) for x in pl.tint) + (0.0,))
         warp = dict(dsize=(w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_WRAP)
-        smooth = dict(warp, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)  # colour: bilinear, no blocky texels
-        tex = cv2.warpPerspective(albedo_tile, hom, **smooth).reshape(-1, 3)
+        # Colour: bilinear at half resolution, then upsampled (a background needs no more; 4x cheaper).
+        half = hom @ np.array([[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
+        tex = cv2.warpPerspective(albedo_tile, half, dsize=((w + 1) // 2, (h + 1) // 2),
+                                  flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_WRAP)
+        tex = cv2.resize(tex, (w, h), interpolation=cv2.INTER_LINEAR).reshape(-1, 3)
         if pl.kind == "foliage":
             relief = cv2.warpPerspective(relief_tile, hom, **warp).ravel()
-            t = t - pl.depth_amp_m * np.maximum(relief, 0.0)
+            t -= np.float32(pl.depth_amp_m) * np.maximum(relief, np.float32(0.0))
             if pl.gaps:
                 t[relief < 0] = np.inf
         plane_hits.append((t, tex))

@@ -64,7 +64,12 @@ def apply_sensor(depth_m: np.ndarray, normal: np.ndarray, fx: float, rng: np.ran
     finite = np.isfinite(z)
     zf = np.where(finite, z, model.max_m * 2).astype(np.float32)
     field_ = correlated_noise(rng, (h, w), model.corr_sigma_px)
-    out = zf + model.noise.sigma_z_m(zf).astype(np.float32) * field_
+    # sigma_z = z^2 sigma_d / (f B), as DepthNoiseModel.sigma_z_m, in float32.
+    gain = np.float32(model.noise.sigma_z_m(1.0))
+    field_ *= zf
+    field_ *= zf
+    field_ *= gain
+    out = zf + field_
 
     # Discontinuities in a 3x3 window.
     kernel = np.ones((3, 3), np.uint8)
