@@ -11,7 +11,7 @@ geometry:
   border_margin_px: 1          # masks this close to the image edge: "touches_border"
   edge_erode_px: 1             # erode the mask before back-projecting (flying pixels at the edge)
   depth_gate_sigma: 4.0        # keep |z - median| <= radius_max_m + depth_gate_sigma * sigma_z
-  max_points: 2000             # RANSAC on at most this many points
+  max_points: 256              # RANSAC on at most this many random points (finds the consensus)
   max_refine_points: 10000     # final least squares on at most this many
   ransac_max_trials: 1000
   ransac_batch: 32             # hypotheses scored together (one residual matrix)

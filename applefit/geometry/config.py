@@ -26,8 +26,9 @@ class GeometryConfig:
     edge_erode_px: int = 1
     # Depth gate around the median mask depth: radius_max_m + depth_gate_sigma * sigma_z.
     depth_gate_sigma: float = 4.0
-    # RANSAC on at most this many points; the final least squares on at most max_refine_points.
-    max_points: int = 2000
+    # RANSAC on at most this many random points (it only has to find the consensus); inlier
+    # selection and the final least squares on at most max_refine_points.
+    max_points: int = 256
     max_refine_points: int = 10000
     ransac_max_trials: int = 1000
     ransac_batch: int = 32

@@ -308,13 +308,13 @@ class SphereFit:
 
 def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: float = 0.06,
                inlier_threshold_m: float = 0.003, max_trials: int = 1000, stop_probability: float = 0.999,
-               batch_size: int = 32, refine_iterations: int = 15, max_ransac_points: int = 2000,
+               batch_size: int = 32, refine_iterations: int = 10, max_ransac_points: int = 256,
                residual: str = "ray", camera: np.ndarray | None = None, covariance_inflation: float = 1.0,
                noise_sigma_m: float = 0.0, rng: np.random.Generator | int | None = 0) -> SphereFit:
     """Robust sphere fit of ``points`` (N, 3), metres, camera frame, with a radius prior.
 
-    RANSAC (4-point spheres within the prior) on at most ``max_ransac_points`` points finds
-    the inliers; Taubin's fit on them seeds the least squares (``residual``, see
+    RANSAC (4-point spheres within the prior) on at most ``max_ransac_points`` random points finds
+    the consensus; Taubin's fit on them seeds the least squares (``residual``, see
     :func:`refine_sphere`); if the radius then leaves the prior, the center is refit with the
     radius at the violated bound (status "radius_at_min"/"radius_at_max").
     ``covariance_inflation`` multiplies the least-squares variance: spatially correlated depth
@@ -331,32 +331,32 @@ def fit_sphere(points: np.ndarray, *, radius_min_m: float = 0.02, radius_max_m: 
     local = pts - origin
     cam = (np.zeros(3) if camera is None else np.asarray(camera, float)) - origin
     model = SphereModel(radius_min_m=radius_min_m, radius_max_m=radius_max_m)
+    # RANSAC only has to find the consensus, which a few hundred random points show as well as
+    # thousands; every point comes back for the inlier selection and the least squares.
     sub = local
     if len(local) > max_ransac_points:
         sub = local[rng.choice(len(local), size=max_ransac_points, replace=False)]
     found = ransac(sub, model, residual_threshold=inlier_threshold_m, max_trials=max_trials,
-                   stop_probability=stop_probability, batch_size=batch_size, local_steps=0, rng=rng)
-    if found.params is None:
+                   stop_probability=stop_probability, batch_size=batch_size, local_steps=0, score_points=None,
+                   rng=rng)
+    if found.params is None or found.inliers.sum() < 4:
         return SphereFit(status="ransac_failed", inliers=np.zeros(len(pts), dtype=bool), n_trials=found.n_trials)
-    inliers = found.inliers if sub is local else sphere_residuals(found.params, local) < inlier_threshold_m
-    if inliers.sum() < 4:
-        return SphereFit(status="ransac_failed", inliers=inliers, n_trials=found.n_trials)
-    inl = local[inliers]
-    # The seed needs no more than a few hundred points: the least squares polishes it.
-    seed = taubin_sphere(inl if len(inl) <= 512 else inl[rng.integers(0, len(inl), 512)])
+    seed = taubin_sphere(sub[found.inliers])
     if seed is None or not np.all(np.isfinite(seed)) or not 0.5 * radius_min_m < seed[3] < 2.0 * radius_max_m:
         seed = found.params
     cloud = _Residuals(local, residual, cam)
-    # Local optimisation: re-select the inliers with the better sphere, by the residual the least
+    # Local optimisation: select the inliers with the better sphere, by the residual the least
     # squares minimises (along the rays, a point near the limb a few mm off the surface is far
     # off along its ray and must go), fit, and refit once more if the set still moved.
-    again = cloud.abs(seed) < inlier_threshold_m
-    if again.sum() >= 4:
-        inliers = again
+    inliers = cloud.abs(seed) < inlier_threshold_m
+    if inliers.sum() < 4:
+        inliers = sphere_residuals(found.params, local) < inlier_threshold_m
+        if inliers.sum() < 4:
+            return SphereFit(status="ransac_failed", inliers=inliers, n_trials=found.n_trials)
     params, inv, res = cloud.refine(seed, inliers, iterations=refine_iterations)
     if np.all(np.isfinite(params)):
         again = cloud.abs(params) < inlier_threshold_m
-        if again.sum() >= 4 and np.count_nonzero(again != inliers) > 0.02 * len(local):
+        if again.sum() >= 4 and np.count_nonzero(again != inliers) > 0.002 * len(local):
             inliers = again
             params, inv, res = cloud.refine(params, inliers, iterations=refine_iterations)
     status = "ok"
