@@ -500,16 +500,19 @@ def render(scene: Scene, k: CameraIntrinsics, rng: np.random.Generator) -> Rende
         pix, li, q, wr, dn = pix[win], li[win], q[win], wr[win], dn[win]
         cat[pix], inst[pix] = _CAT_LEAF, li
         back = dn > 0  # the camera sees the underside
-        col = np.where(back[:, None], lv.color_back[li], lv.color[li])
-        vein = np.abs(wr) < 0.03
-        lateral = ((q - 1.5 * np.abs(wr)) * 9.0) % 1.0 < 0.1
-        col = np.where((vein | lateral)[:, None], col * 0.7 + np.array([0.55, 0.6, 0.3]) * 0.3, col)
+        # One gather of every per-leaf constant: colours, normal, midrib, across (float32).
+        g = np.take(np.hstack([lv.color, lv.color_back, lv.normal, lv.midrib,
+                               np.cross(lv.normal, lv.midrib)]).astype(np.float32), li, axis=0)
+        sign = np.where(back, np.float32(-1.0), np.float32(1.0))[:, None]
+        col = np.where(back[:, None], g[:, 3:6], g[:, 0:3])
+        vein = (np.abs(wr) < 0.03) | (((q - 1.5 * np.abs(wr)) * 9.0) % 1.0 < 0.1)
+        col[vein] = col[vein] * np.float32(0.7) + np.array([0.165, 0.18, 0.09], np.float32)
         albedo[pix] = col
-        # Leaves are folded along the midrib and curled along it: bend the shading normal.
-        n0 = np.where(back[:, None], -lv.normal[li], lv.normal[li])
-        e1 = lv.midrib[li]
-        e2 = np.cross(n0, e1)
-        nrm = n0 + (0.9 * wr)[:, None] * e2 + (0.4 * (q - 0.5))[:, None] * e1
+        # Leaves are folded along the midrib and curled along it: bend the shading normal
+        # (seen from below, normal and fold both flip).
+        nrm = g[:, 6:9] + (np.float32(0.9) * wr)[:, None] * g[:, 12:15]
+        nrm *= sign
+        nrm += (np.float32(0.4) * (q - np.float32(0.5)))[:, None] * g[:, 9:12]
         normal[pix] = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
         transl[pix] = 0.45
         spec[pix] = 0.08
