@@ -25,7 +25,7 @@ from applefit.bag.results import FrameProcessor, FrameResult, apple_array_msg
 from applefit.bag.sync import SyncConfig
 from applefit.bag.types import APPLE_ARRAY
 from applefit.bag.writer import BagWriter
-from applefit.errors import BagError
+from applefit.errors import BagError, ModelError
 from applefit.results_csv import ResultsCsvWriter
 from applefit.track import AppleTracker, TrackerConfig
 from applefit.viz import annotate, save_image
@@ -147,13 +147,18 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: Ba
     """
     out = Path(out)
     reader = BagReader(bag, topics=topics, sync=sync)
-    measure = make_measure(mode, config_path=config_path)
-    processor = FrameProcessor(measure, AppleTracker(tracker or TrackerConfig.load(config_path)))
-    summary = RunSummary(bag=str(bag), out=str(out), mode="ground-truth masks" if mode == "gt" else "detection models")
-    truth_ids: Counter = Counter()  # ground-truth apple -> frames it was measured in
     t0 = time.monotonic()
     frames = reader.frames()
     first = next(frames, None)  # opens the bag: a bag without camera topics fails before any output
+    try:
+        measure = make_measure(mode, config_path=config_path)
+    except ModelError as exc:
+        hint = " (a synthetic bag can be measured with its ground-truth masks: --masks gt)" \
+            if first is not None and first.ground_truth is not None else ""
+        raise ModelError(f"{exc}{hint}") from None
+    processor = FrameProcessor(measure, AppleTracker(tracker or TrackerConfig.load(config_path)))
+    summary = RunSummary(bag=str(bag), out=str(out), mode="ground-truth masks" if mode == "gt" else "detection models")
+    truth_ids: Counter = Counter()  # ground-truth apple -> frames it was measured in
     outputs = RunOutputs(out, images=images, image_every=image_every, results_bag=results_bag)
     bar = Progress(reader.message_count, enabled=progress)
     try:

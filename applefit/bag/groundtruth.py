@@ -33,7 +33,21 @@ class TruthApple:
     visible_fraction: float
     keypoints: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     shape: str = ""
-    mask: np.ndarray | None = None  # (H, W) bool, visible pixels
+    #: Visible mask kept compact (a frame's full masks would cost ~0.3 MB per apple): its
+    #: bounding box [x0, y0, x1, y1) and the crop inside it; ``mask`` expands it.
+    mask_box: tuple[int, int, int, int] | None = None
+    mask_crop: np.ndarray | None = None
+    image_shape: tuple[int, int] = (0, 0)
+
+    @property
+    def mask(self) -> np.ndarray | None:
+        """(H, W) bool visible mask, or None if the document had none."""
+        if self.mask_box is None or self.mask_crop is None:
+            return None
+        out = np.zeros(self.image_shape, dtype=bool)
+        x0, y0, x1, y1 = self.mask_box
+        out[y0:y1, x0:x1] = self.mask_crop
+        return out
 
 
 @dataclass(slots=True)
@@ -47,8 +61,9 @@ class GroundTruthFrame:
         """(N, H, W) bool visible masks (empty masks where none was stored)."""
         out = np.zeros((len(self.apples), self.height, self.width), dtype=bool)
         for i, a in enumerate(self.apples):
-            if a.mask is not None:
-                out[i] = a.mask
+            if a.mask_box is not None and a.mask_crop is not None:
+                x0, y0, x1, y1 = a.mask_box
+                out[i, y0:y1, x0:x1] = a.mask_crop
         return out
 
     def keypoints(self) -> np.ndarray:
@@ -69,16 +84,23 @@ def encode_mask(mask: np.ndarray) -> dict[str, Any]:
     return {"box": [x0, y0, x1, y1], "bits": base64.b64encode(bits.tobytes()).decode("ascii")}
 
 
-def decode_mask(data: dict[str, Any], height: int, width: int) -> np.ndarray:
+def decode_mask_crop(data: dict[str, Any], height: int, width: int) -> tuple[tuple[int, int, int, int], np.ndarray]:
+    """(box, crop) of an encoded mask."""
     x0, y0, x1, y1 = (int(v) for v in data["box"])
-    out = np.zeros((height, width), dtype=bool)
     if x1 <= x0 or y1 <= y0:
-        return out
+        return (0, 0, 0, 0), np.zeros((0, 0), dtype=bool)
     if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
         raise InputError(f"ground-truth mask box {data['box']} outside the {width}x{height} image")
     n = (x1 - x0) * (y1 - y0)
     bits = np.unpackbits(np.frombuffer(base64.b64decode(data["bits"]), dtype=np.uint8), count=n)
-    out[y0:y1, x0:x1] = bits.reshape(y1 - y0, x1 - x0).astype(bool)
+    return (x0, y0, x1, y1), bits.reshape(y1 - y0, x1 - x0).astype(bool)
+
+
+def decode_mask(data: dict[str, Any], height: int, width: int) -> np.ndarray:
+    """(H, W) bool mask of an encoded mask."""
+    (x0, y0, x1, y1), crop = decode_mask_crop(data, height, width)
+    out = np.zeros((height, width), dtype=bool)
+    out[y0:y1, x0:x1] = crop
     return out
 
 
@@ -108,12 +130,14 @@ def decode_ground_truth(text: str) -> GroundTruthFrame:
         if doc.get("format") != FORMAT:
             raise InputError(f"not an applefit ground-truth document (format {doc.get('format')!r})")
         h, w = int(doc["height"]), int(doc["width"])
-        apples = [TruthApple(
-            apple_id=int(a["id"]), center=np.asarray(a["center"], float), radius=float(a["radius"]),
-            axis=np.asarray(a["axis"], float), visible_fraction=float(a["visible_fraction"]),
-            keypoints=np.asarray(a["keypoints"], float).reshape(3, 3), shape=str(a.get("shape", "")),
-            mask=decode_mask(a["mask"], h, w) if a.get("mask") else None,
-        ) for a in doc["apples"]]
+        apples = []
+        for a in doc["apples"]:
+            box, crop = decode_mask_crop(a["mask"], h, w) if a.get("mask") else (None, None)
+            apples.append(TruthApple(
+                apple_id=int(a["id"]), center=np.asarray(a["center"], float), radius=float(a["radius"]),
+                axis=np.asarray(a["axis"], float), visible_fraction=float(a["visible_fraction"]),
+                keypoints=np.asarray(a["keypoints"], float).reshape(3, 3), shape=str(a.get("shape", "")),
+                mask_box=box, mask_crop=crop, image_shape=(h, w)))
         return GroundTruthFrame(int(doc["stamp_ns"]), w, h, apples)
     except InputError:
         raise
