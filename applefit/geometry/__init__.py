@@ -1,19 +1,40 @@
-"""Geometry: back-projection, robust sphere fit, circle methods (thesis and perspective-correct), stem axis."""
+"""Geometry: back-projection, robust sphere fit, circle methods, caliper width, stem axis.
+
+Per apple (:func:`applefit.estimate_apples` drives it, parameters in :class:`GeometryConfig`):
+
+1. Thesis circle (:func:`thesis_circle`): OpenCV minimum enclosing circle of the mask,
+   Z = median valid mask depth, X = (u - cx) Z / fx, Y = (v - cy) Z / fy, radius = rad_px Z / fx.
+2. Points: the mask (eroded by one pixel, flying pixels sit on its edge) back-projected with
+   its valid depth, gated around the median depth (background through gaps).
+3. Sphere (:func:`fit_sphere`): generic RANSAC (:func:`ransac`, vectorised over hypotheses,
+   MSAC scoring, adaptive trial count; :class:`SphereModel`, :class:`PlaneModel`) with a radius
+   prior and a threshold following the depth noise at that range (:class:`DepthNoiseModel`);
+   Taubin's algebraic fit on the consensus seeds Levenberg-Marquardt least squares whose
+   residuals run along the viewing rays (stereo depth errors do; orthogonal distances shrink
+   small caps); the radius prior holds after refinement too (refit at the bound).
+4. Perspective-correct circle (:func:`perspective_circle`): the silhouette is the cone tangent
+   to the sphere; its half-angle is measured in a virtual camera looking along the cone axis and
+   the center distance is solved so that the sphere's front surface meets the measured depths.
+5. Caliper circle (:func:`caliper_circle`): the silhouette's width across the stem axis (from
+   keypoints, else image-up), what a caliper reads on a fruit that is not a sphere.
+6. Stem axis (:func:`stem_axis`): keypoints lifted to the fitted sphere by ray intersection;
+   thesis theta (:func:`thesis_theta`) and its visibility cases.
+"""
 
 from applefit.geometry.axis import axis_status, lift_to_sphere, stem_axis, thesis_theta
-from applefit.geometry.circle import (CircleEstimate, enclosing_circle_px, perspective_circle, tangent_cone,
-                                      thesis_circle)
+from applefit.geometry.circle import (CircleEstimate, caliper_circle, enclosing_circle_px, perspective_circle,
+                                      tangent_cone, thesis_circle)
 from applefit.geometry.cloud import backproject, depth_to_metres, save_ply, sphere_points, statistical_outliers
 from applefit.geometry.config import GeometryConfig
 from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
 from applefit.geometry.plane import PlaneModel
 from applefit.geometry.ransac import BatchModel, RansacResult, ransac, required_trials
-from applefit.geometry.sphere import (SphereFit, SphereModel, fit_sphere, refine_sphere, sphere_from_4_points,
-                                      taubin_sphere)
+from applefit.geometry.sphere import (SphereFit, SphereModel, expected_radius_sigma, fit_sphere, refine_sphere,
+                                      sphere_from_4_points, taubin_sphere)
 
 __all__ = [
     "D435_DEPTH_NOISE", "BatchModel", "CircleEstimate", "DepthNoiseModel", "GeometryConfig", "PlaneModel", "RansacResult",
-    "SphereFit", "SphereModel", "axis_status", "backproject", "depth_to_metres", "enclosing_circle_px",
+    "SphereFit", "SphereModel", "axis_status", "backproject", "caliper_circle", "depth_to_metres", "enclosing_circle_px", "expected_radius_sigma",
     "fit_sphere", "lift_to_sphere", "perspective_circle", "ransac", "refine_sphere", "required_trials",
     "save_ply", "sphere_from_4_points", "sphere_points", "statistical_outliers", "stem_axis", "tangent_cone",
     "taubin_sphere", "thesis_circle", "thesis_theta",
