@@ -5,7 +5,7 @@ Scene model
     across/along the stem axis) or the YCB 013_apple scan (Calli et al. 2015,
     CC-BY-4.0, from ``../shared/data/ycb_013_apple``), all scaled to a caliper
     diameter of 60-95 mm, with random stem axes (mostly near "up", a quarter
-    anywhere) and a stalk. They hang in clusters of 1-5 under a branch (a chain of
+    anywhere) and a stalk. They hang in 1-6 clusters of 1-5 under a branch (a chain of
     capsules) at 0.3-2.0 m, sometimes cut by the image border. Leaves are planar
     ovate outlines (45-100 mm) scattered around each cluster, biased towards the
     camera so they hide up to about 70 % of most apples, plus canopy leaves through the view;
@@ -28,10 +28,18 @@ Depth noise model (:mod:`applefit.synth.sensor`)
     stereo occlusion shadows left of near objects, invalid pixels at depth edges
     and at grazing surfaces, random holes, and the 0.17-10 m working range.
 
-Measured (``python -m applefit.synth.bench --frames 40 --sizes 640x480``, 2-core machine
-under load average 6.7): 118 ms CPU per 640x480 frame (median; 196 ms p90), 6.95 apples
-per frame, visible fractions < 0.3 / 0.3-0.5 / 0.5-0.8 / >= 0.8 for 10 / 9 / 25 / 56 %
-of the apples, depth noise on a flat wall at 1 m 3.83 mm against the model's 3.77 mm.
+Measured (``OMP_NUM_THREADS=1 python -m applefit.synth.bench --frames 40`` on a 2-core
+machine shared with other jobs, load average 5.8-6.7, 13 Dec 2026): 149 ms CPU per
+640x480 frame (median of 40; 173 ms in another run at load 6.2) and 343 ms at 1280x720;
+6.95 apples per frame; visible fractions < 0.3 / 0.3-0.5 / 0.5-0.8 / >= 0.8 for
+10 / 9 / 25 / 56 % of the apples; depth noise on a flat wall at 1 m 3.83 mm against the
+model's 3.77 mm.
+
+Tree rows (:class:`TreeRow`, :func:`render_view`)
+    A row of trees (trunk, branches, apples on them, leaves, inner-canopy wall, the
+    next row, ground) fixed in a world frame = the optical frame of a camera at the row
+    start (x along the row, y down, z towards the row). ``render_view`` renders it from
+    any world_from_camera pose; ``apple_id`` is stable across views.
 
 Ground truth per apple (:class:`AppleTruth`): centre, caliper radius, axis,
 visible and amodal masks, visible fraction, and the keypoints stem = image of
