@@ -23,26 +23,20 @@ def _nan4() -> np.ndarray:
 def sphere_from_4_points(samples: np.ndarray, *, rel_eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
     """Spheres through 4 points each: (H, 4, 3) -> params (H, 4), valid (H,).
 
-    Subtracting the first point leaves the linear system 2 d_i . x = |d_i|^2 (i = 1..3),
-    solved in closed form (Cramer's rule with cross products) so that a degenerate
-    sample marks itself invalid instead of raising.
+    Subtracting the first point leaves the linear system 2 d_i . x = |d_i|^2 (i = 1..3), solved
+    for the whole batch at once; degenerate samples (coplanar, repeated points) are flagged by
+    their determinant and solved against the identity so that none raises.
     """
     p0 = samples[:, 0, :]
     d = samples[:, 1:, :] - p0[:, None, :]  # (H, 3, 3) rows d1, d2, d3
-    b = 0.5 * (d * d).sum(axis=2)  # (H, 3)
-    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (d[:, i].T for i in range(3))
-    # Cross products of the rows (np.cross is slow for small batches).
-    c12 = np.stack([by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx], axis=1)
-    c20 = np.stack([cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax], axis=1)
-    c01 = np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=1)
-    det = ax * c12[:, 0] + ay * c12[:, 1] + az * c12[:, 2]
-    scale = np.sqrt(b[:, 0] * b[:, 1] * b[:, 2] * 8.0)  # |d1| |d2| |d3|
-    valid = np.abs(det) > rel_eps * scale
-    safe = np.where(valid, det, 1.0)
-    x = (b[:, 0:1] * c12 + b[:, 1:2] * c20 + b[:, 2:3] * c01) / safe[:, None]
+    b = 0.5 * np.einsum("hij,hij->hi", d, d)  # |d_i|^2 / 2
+    det = np.linalg.det(d)
+    valid = np.abs(det) > rel_eps * np.sqrt(8.0 * b.prod(axis=1))  # relative to |d1| |d2| |d3|
+    d[~valid] = np.eye(3)
+    x = np.linalg.solve(d, b[..., None])[..., 0]
     params = np.empty((len(samples), 4))
     params[:, :3] = p0 + x
-    params[:, 3] = np.sqrt((x * x).sum(axis=1))
+    params[:, 3] = np.sqrt(np.einsum("ij,ij->i", x, x))
     return params, valid
 
 
