@@ -161,6 +161,8 @@ def bench_live(args: argparse.Namespace, work: Path, *, fps: float, duration_s: 
         "rss_mb_last": round(float(mem[-1, 1]), 1) if len(mem) else None,
         "rss_mb_max": round(float(mem[:, 1].max()), 1) if len(mem) else None,
         "rss_mb_per_min": round(slope, 2),
+        # (seconds, MB) about every 10 s: memory over time.
+        "rss_mb_over_time": [[round(float(t), 0), round(float(m), 1)] for t, m in mem[::10]],
     }
 
 
