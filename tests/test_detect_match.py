@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -160,3 +162,27 @@ def test_label_lines_are_normalised_and_follow_the_policy() -> None:
     v = np.array(pose[0].split()[1:], float)
     assert np.allclose(v[:4], [80.5 / W, 60.5 / H, 61 / W, 61 / H], atol=1e-5)  # edges: x2 = last column + 1
     assert np.allclose(v[4:].reshape(3, 3), [[0.5, 0.25, 2], [0, 0, 0], [100 / W, 80 / H, 2]], atol=1e-6)
+
+
+def test_write_datasets_gives_yolo_files_consistent_with_the_truth(tmp_path: Path) -> None:
+    from applefit.detect.train import SEED_BASE, write_datasets
+    from applefit.synth import render_frame
+
+    paths = write_datasets(tmp_path, {"train": 2, "val": 1})
+    assert "flip_idx: [0, 2, 1]" in paths["pose"].read_text() and "kpt_shape: [3, 3]" in paths["pose"].read_text()
+    seed = SEED_BASE["train"] + 1
+    frame = render_frame(seed)
+    name = f"train_{seed:07d}"
+    assert (tmp_path / "segment" / "images" / "train" / f"{name}.png").exists()
+    seg = (tmp_path / "segment" / "labels" / "train" / f"{name}.txt").read_text().split("\n")
+    pose = (tmp_path / "pose" / "labels" / "train" / f"{name}.txt").read_text().split("\n")
+    seg, pose = [s for s in seg if s], [p for p in pose if p]
+    vis = np.array([a.visible_fraction for a in frame.apples])
+    keep = keep_instances(frame.masks, vis)
+    assert len(seg) == len(pose) == keep.sum()
+    h, w = frame.masks.shape[1:]
+    for line, m in zip(seg, frame.masks[keep]):
+        poly = np.array(line.split()[1:], float).reshape(-1, 2) * [w, h]
+        refill = np.zeros((h, w), np.uint8)
+        cv2.fillPoly(refill, [np.round(poly).astype(np.int32)], 1)
+        assert (refill.astype(bool) & m).sum() / (refill.astype(bool) | m).sum() > 0.8

@@ -57,11 +57,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     d.add_argument("--val", type=int, default=120, help="validation frames (default %(default)s)")
     d.add_argument("--test", type=int, default=0, help="held-out test frames (default %(default)s)")
     d.add_argument("--jobs", type=int, default=1, help="rendering processes (default %(default)s)")
+    d.add_argument("--seed-offset", type=int, default=0,
+                   help="first seed within each split's range (another offset renders other scenes)")
     d.set_defaults(_train_step=_run_data)
 
     f = sub.add_parser("fit", help="train one model from scratch on a dataset written by 'data'")
     f.add_argument("--task", choices=("segment", "pose"), required=True)
     f.add_argument("--root", type=Path, default=Path("datasets/apples"))
+    f.add_argument("--data", type=Path, default=None, help="dataset yaml (default ROOT/TASK.yaml)")
     f.add_argument("--imgsz", type=int, default=320, help="training and export size (default %(default)s)")
     f.add_argument("--hours", type=float, default=None,
                    help="wall-time budget; ultralytics re-sizes the epoch count after epoch 1 (overrides --epochs)")
@@ -69,6 +72,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--batch", type=int, default=16)
     f.add_argument("--workers", type=int, default=2)
     f.add_argument("--model", default=None, help="model yaml or .pt (default yolov8n-seg.yaml / yolov8n-pose.yaml)")
+    f.add_argument("--init", type=Path, default=None,
+                   help="initialise matching layers from these weights (e.g. the segmentation model's backbone, "
+                        "neck and box head for the pose model)")
+    f.add_argument("--name", default=None, help="run name (default apple_seg / apple_pose)")
+    f.add_argument("--lr0", type=float, default=None, help=f"initial learning rate (default {COMMON_HYP['lr0']})")
+    f.add_argument("--warmup-epochs", type=float, default=None)
     f.add_argument("--project", type=Path, default=Path("runs/train"))
     f.add_argument("--export-to", type=Path, default=None,
                    help="copy the exported ONNX here (e.g. applefit/models/apple_seg.onnx)")
@@ -127,16 +136,21 @@ def _write_one(root: Path, split: str, seed: int, policy: LabelPolicy) -> int:
     return len(seg)
 
 
-def write_datasets(root: Path, counts: dict[str, int], *, jobs: int = 1,
+def write_datasets(root: Path, counts: dict[str, int], *, jobs: int = 1, seed_offset: int = 0,
                    policy: LabelPolicy = LabelPolicy()) -> dict[str, Path]:
-    """Render ``counts[split]`` frames per split and write the YOLO datasets; returns the data yaml paths."""
+    """Render ``counts[split]`` frames per split and write the YOLO datasets; returns the data yaml paths.
+
+    Split ``s`` uses seeds ``SEED_BASE[s] + seed_offset + i``; the ranges never overlap.
+    """
     root = Path(root)
+    if seed_offset < 0 or seed_offset + max(counts.values()) > 100_000:
+        raise InputError(f"seed_offset + frames must stay within 0..100000, got {seed_offset}")
     for split in counts:
         (root / "images" / split).mkdir(parents=True, exist_ok=True)
         for task in ("segment", "pose"):
             (root / task / "labels" / split).mkdir(parents=True, exist_ok=True)
             (root / task / "images" / split).mkdir(parents=True, exist_ok=True)
-    work = [(split, SEED_BASE[split] + i) for split, n in counts.items() for i in range(n)]
+    work = [(split, SEED_BASE[split] + seed_offset + i) for split, n in counts.items() for i in range(n)]
     t0 = time.time()
     if jobs > 1:
         from concurrent.futures import ProcessPoolExecutor
@@ -170,7 +184,7 @@ def _run_data(args: argparse.Namespace) -> int:
     counts = {k: n for k, n in (("train", args.train), ("val", args.val), ("test", args.test)) if n > 0}
     if not counts:
         raise InputError("nothing to write: give --train/--val/--test > 0")
-    paths = write_datasets(args.root, counts, jobs=args.jobs)
+    paths = write_datasets(args.root, counts, jobs=args.jobs, seed_offset=args.seed_offset)
     for task, p in paths.items():
         print(f"{task}: {p}")
     return 0
@@ -211,24 +225,30 @@ def export_onnx(weights: Path, *, imgsz: int, to: Path | None = None) -> Path:
 
 def _run_fit(args: argparse.Namespace) -> int:
     ul = _ultralytics()
-    data = Path(args.root) / f"{args.task}.yaml"
+    data = args.data or Path(args.root) / f"{args.task}.yaml"
     if not data.exists():
         raise InputError(f"dataset yaml not found: {data} (run 'applefit train data --root {args.root}' first)")
     model_cfg = args.model or ("yolov8n-seg.yaml" if args.task == "segment" else "yolov8n-pose.yaml")
-    name = "apple_seg" if args.task == "segment" else "apple_pose"
+    name = args.name or ("apple_seg" if args.task == "segment" else "apple_pose")
     hyp = {**THESIS_HYP[args.task], **COMMON_HYP}
+    if args.lr0 is not None:
+        hyp["lr0"] = args.lr0
+    if args.warmup_epochs is not None:
+        hyp["warmup_epochs"] = args.warmup_epochs
     epochs = args.epochs
     train_kw: dict[str, Any] = dict(
         data=str(data.resolve()), imgsz=args.imgsz, batch=args.batch, nbs=args.batch, workers=args.workers,
         device="cpu", amp=False, plots=False, cache="ram", seed=args.seed, deterministic=True,
         project=str(Path(args.project).resolve()), name=name, exist_ok=True, patience=1000,
-        close_mosaic=3 if args.hours else max(1, epochs // 5), **hyp,
+        close_mosaic=2 if args.hours else max(1, epochs // 5), **hyp,
     )
     if args.hours:
         train_kw["time"] = args.hours
     else:
         train_kw["epochs"] = epochs
     print(f"training {model_cfg} on {data}: {json.dumps(train_kw)}")
+    if args.init is not None:
+        train_kw["pretrained"] = str(Path(args.init).resolve())  # copies every tensor whose name and shape match
     model = ul.YOLO(model_cfg)
     t0 = time.time()
     model.train(**train_kw)
