@@ -174,3 +174,15 @@ def test_statistical_outliers_and_ply(tmp_path):
 
 def test_yaml_geometry_section_mirrors_the_defaults():
     assert load_section(GeometryConfig, "geometry", DEFAULT_CONFIG) == GeometryConfig()
+
+
+def test_estimate_points_uses_the_configured_prior_and_noise():
+    from applefit.estimate import estimate_points
+
+    p = cap(np.random.default_rng(8), 1500, 50, sigma=0.001)
+    p[:100] = np.nan  # invalid points are dropped, not fatal
+    fit = estimate_points(p)
+    assert fit.status == "ok" and fit.radius == pytest.approx(RADIUS, abs=1e-3)
+    assert estimate_points(p, radius_max_m=0.03).status == "radius_at_max"
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        estimate_points(np.zeros((10, 2)))
