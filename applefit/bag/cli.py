@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -161,18 +163,29 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: Ba
     truth_ids: Counter = Counter()  # ground-truth apple -> frames it was measured in
     outputs = RunOutputs(out, images=images, image_every=image_every, results_bag=results_bag)
     bar = Progress(reader.message_count, enabled=progress)
-    try:
+    gt_topic = topics.ground_truth
+
+    def read_ahead() -> Any:
         frame = first
         while frame is not None:
+            yield frame, sum(reader.stats.messages.values()) - reader.stats.messages[gt_topic]
+            frame = next(frames, None)
+
+    # Reading/decoding, measuring and writing overlap in three threads (cv2, numpy, zlib and
+    # onnxruntime release the GIL); results are still written in frame order.
+    source = _Background(read_ahead(), depth=3)
+    sink = _Writer(outputs.write, depth=3)
+    try:
+        for frame, done in source:
             result = processor(frame)
-            outputs.write(frame, result)
+            sink.put(frame, result)
             truth_ids.update({int(g.apple_id) for g in result.measurement.truth if g is not None})
-            bar.update(sum(reader.stats.messages.values()) - reader.stats.messages[topics.ground_truth],
-                       processor.count, processor.apples)
+            bar.update(done, processor.count, processor.apples)
             if max_frames is not None and processor.count >= max_frames:
                 break
-            frame = next(frames, None)
     finally:
+        source.stop()
+        sink.close()  # every measured frame is written, even on Ctrl-C
         bar.close()
         outputs.close()
         _fill(summary, reader.stats, processor, truth_ids, time.monotonic() - t0, mode)
@@ -181,6 +194,83 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: Ba
         raise BagError(f"{summary.error}. The {summary.frames} frames before the damage were processed and "
                        f"written to {out}")
     return summary
+
+
+class _Background:
+    """Iterate a generator in a thread, ``depth`` items ahead; its exceptions re-raise here."""
+
+    _END = object()
+
+    def __init__(self, gen: Any, *, depth: int) -> None:
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._gen = gen
+        self._thread = threading.Thread(target=self._run, name="applefit-read", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            for item in self._gen:
+                if not self._put(("item", item)):
+                    return
+            self._put(("end", None))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            self._put(("error", exc))
+
+    def _put(self, item: tuple[str, Any]) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def __iter__(self) -> Any:
+        while True:
+            kind, item = self._q.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                raise item
+            yield item
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+
+class _Writer:
+    """Write results in a thread, in order; ``close`` waits until all are written."""
+
+    def __init__(self, write: Any, *, depth: int) -> None:
+        self._write = write
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="applefit-write", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            if self._error is None:
+                try:
+                    self._write(*item)
+                except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
+                    self._error = exc
+
+    def put(self, frame: Any, result: FrameResult) -> None:
+        if self._error is not None:
+            raise self._error
+        self._q.put((frame, result))
+
+    def close(self) -> None:
+        self._q.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
 
 
 def _fill(summary: RunSummary, stats: ReadStats, processor: FrameProcessor, truth_ids: Counter,
