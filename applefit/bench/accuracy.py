@@ -159,10 +159,10 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(["bin", "n", "mean change mm", "mean |change| mm", "mean change %", "mean Z m"], pc_rows))
 
     # 3D axis
-    print("\n## 3D axis angular error, degrees (apples with the stem keypoint visible)")
+    print("\n## 3D axis angular error, degrees, by keypoint visibility (target: stem visible, up to 1.0 m)")
     ax_rows = []
     for lo, hi in ((0.3, 1.0), (1.0, 2.0)):
-        for status in ("stem_and_base", "stem_only"):
+        for status in ("stem_and_base", "stem_only", "base_only"):
             ang = np.array([_angle_deg(r["est"].axis, r["gt"].axis) for r, zz in zip(inside, z)
                             if lo <= zz < hi and r["est"].axis_status == status])
             ang = ang[np.isfinite(ang)]
