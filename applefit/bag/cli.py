@@ -105,7 +105,7 @@ class RunOutputs:
     """apples.csv, annotated images and results.mcap, each written as frames finish."""
 
     def __init__(self, out: Path, *, images: bool = True, image_every: int = 1, image_ext: str = "jpg",
-                 results_bag: bool = True, overwrite: bool = False) -> None:
+                 results_bag: bool = True) -> None:
         self.out = out
         out.mkdir(parents=True, exist_ok=True)
         self.csv = ResultsCsvWriter(out / "apples.csv").open()
@@ -116,7 +116,8 @@ class RunOutputs:
         self.image_ext = image_ext
         self.bag: BagWriter | None = None
         if results_bag:
-            self.bag = BagWriter(out / "results.mcap", overwrite=True if overwrite else _stale_ok(out)).open()
+            # A rerun into the same directory replaces its outputs (apples.csv is rewritten too).
+            self.bag = BagWriter(out / "results.mcap", overwrite=True).open()
 
     def write(self, frame: Any, result: FrameResult) -> None:
         self.csv.write_frame(result.rows())
@@ -131,11 +132,6 @@ class RunOutputs:
         self.csv.close()
         if self.bag is not None:
             self.bag.close()
-
-
-def _stale_ok(out: Path) -> bool:
-    """Replace outputs of an earlier run in the same directory (the CSV is rewritten anyway)."""
-    return True
 
 
 def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: BagTopics = BagTopics(),

@@ -246,8 +246,6 @@ class BagReader:
         for f in files:
             result = SalvageResult(channels={})
             for channel, t, raw in salvage_mcap(f, result):
-                if not self.topics_found:
-                    pass
                 if channel.topic not in self._wanted():
                     continue
                 if channel.msgtype not in store.types and channel.schema_encoding == "ros2msg":
@@ -281,20 +279,24 @@ class BagReader:
         waiting: list[tuple[Any, Any]] = []  # pairs that arrived before any camera_info
         builder = self._builder
 
+        def build(cmsg: Any, dmsg: Any) -> Iterator[BagFrame]:
+            frame = builder.build(cmsg, dmsg, intrinsics, color_topic=topics.color, depth_topic=topics.depth,
+                                  ground_truth=truth.get(stamp_ns(cmsg)))
+            if frame is not None:
+                self.stats.frames += 1
+                yield frame
+
         def make(pairs: list) -> Iterator[BagFrame]:
             for (_, cmsg), (_, dmsg) in pairs:
                 self.stats.paired += 1
                 if intrinsics is None:
+                    # camera_info may be recorded just after the first images: keep a few pairs for it.
                     if len(waiting) >= self.sync_config.queue_size:
                         waiting.pop(0)
                         builder.skip("no camera_info yet", "noinfo", "no camera_info before the first frames; they are skipped")
                     waiting.append((cmsg, dmsg))
                     continue
-                frame = builder.build(cmsg, dmsg, intrinsics, color_topic=topics.color, depth_topic=topics.depth,
-                                      ground_truth=truth.get(stamp_ns(cmsg)))
-                if frame is not None:
-                    self.stats.frames += 1
-                    yield frame
+                yield from build(cmsg, dmsg)
 
         try:
             source = self._messages_rosbags()
@@ -302,8 +304,6 @@ class BagReader:
         except _OpenFailed as exc:
             source = self._messages_salvage(str(exc))
             first = next(source, None)
-            if first is not None and self.topics_found:
-                pass
         stream = _chain(first, source)
         for topic, _t, msg in stream:
             self.stats.messages[topic] += 1
@@ -313,13 +313,10 @@ class BagReader:
                 except InputError as exc:
                     builder.skip("invalid camera_info", "badinfo", f"{topic}: unusable camera_info ignored ({exc})")
                     continue
-                if intrinsics is None and waiting:
-                    intrinsics = k
-                    pending, waiting[:] = list(waiting), []
-                    for cmsg, dmsg in pending:
-                        self.stats.paired -= 1  # counted again in make()
-                        yield from make([((0, cmsg), (0, dmsg))])
                 intrinsics = k
+                pending, waiting[:] = list(waiting), []
+                for cmsg, dmsg in pending:
+                    yield from build(cmsg, dmsg)
             elif topic == topics.ground_truth:
                 try:
                     gt = decode_ground_truth(str(msg.data))

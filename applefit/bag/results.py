@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -96,8 +95,4 @@ def apple_array_msg(result: FrameResult) -> Any:
     return array_t(header=header_msg(result.stamp_ns, result.frame_id), apples=apples)
 
 
-def summary_unique(tracker: AppleTracker) -> int:
-    return tracker.unique_count
-
-
-__all__: Sequence[str] = ["FrameProcessor", "FrameResult", "apple_array_msg"]
+__all__ = ["FrameProcessor", "FrameResult", "apple_array_msg"]
