@@ -67,6 +67,8 @@ def bench_run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
 
     bag = _bag(args, work, 15.0, "bench15")
     out: dict[str, Any] = {}
+    # Warm-up (imports, model sessions, allocator) so the first timed run is not penalised.
+    run_bag(bag, work / "run_warmup", mode=args.masks, progress=False, max_frames=5)
     for label, images in (("all outputs", True), ("no images", False)):
         s = run_bag(bag, work / f"run_{int(images)}", mode=args.masks, progress=False, images=images)
         out[label] = {"frames": s.frames, "seconds": round(s.seconds, 3), "frames_per_s": round(s.frames_per_s, 2),
@@ -168,7 +170,9 @@ def bench_live(args: argparse.Namespace, work: Path, *, fps: float, duration_s: 
 
 def run(args: argparse.Namespace) -> int:
     domain = args.domain_id if args.domain_id is not None else 1 + os.getpid() % 100
-    results: dict[str, Any] = {"masks": args.masks, "renderer": args.renderer, "cpu_count": os.cpu_count()}
+    results: dict[str, Any] = {"masks": args.masks, "renderer": args.renderer, "cpu_count": os.cpu_count(),
+                               # Other work on the machine slows every figure: record how busy it was.
+                               "load_average_start": [round(x, 2) for x in os.getloadavg()]}
     with tempfile.TemporaryDirectory(prefix="applefit_bench_ros_") as tmp:
         work = args.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
@@ -188,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
                   f"{r['dropped']} frames dropped, estimator RSS {r['rss_mb_first']} -> {r['rss_mb_last']} MB "
                   f"(max {r['rss_mb_max']}, {r['rss_mb_per_min']} MB/min), latency median {r['latency_ms_median']} ms "
                   f"p95 {r['latency_ms_p95']} ms")
+    results["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(results, indent=2))
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
