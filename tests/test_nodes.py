@@ -143,12 +143,13 @@ def test_incompatible_qos_is_reported_and_bad_messages_do_not_kill_the_node(bag,
 
     env = ros_env(1)
     received: list[str] = []
+    outputs: dict[str, list] = {"markers": [], "poses": [], "debug": []}
     log = tmp_path / "est.log"
     est = start("nodes.apple_estimator", {"masks": "gt", "qos_reliability": "reliable", "stats_period_s": 1.0,
                                           "queue_size": 30}, env, log)
     try:
         with ros_context(env) as ctx:
-            _publish_garbage_then_the_bag(ctx, bag[0], BagTopics(), received, log)
+            _publish_garbage_then_the_bag(ctx, bag[0], BagTopics(), received, log, outputs)
     finally:
         code = stop(est)
     text = log.read_text()
@@ -157,15 +158,65 @@ def test_incompatible_qos_is_reported_and_bad_messages_do_not_kill_the_node(bag,
     assert "Traceback" not in text, text
     assert code == 0, text
     assert len(received) >= 15, text  # the node kept measuring after the garbage
+    _check_outputs(received, outputs)
 
 
-def _publish_garbage_then_the_bag(ctx, bag_path: Path, topics, received: list[str], log: Path) -> None:
+def _check_outputs(received: list[str], outputs: dict[str, list]) -> None:
+    """Markers, poses and the debug image agree with the JSON results of the same frame."""
+    from visualization_msgs.msg import Marker
+
+    docs = {d["stamp_ns"]: d for d in map(json.loads, received)}
+    checked = 0
+    for ma in outputs["markers"]:
+        assert ma.markers[0].action == Marker.DELETEALL
+        stamp = ma.markers[0].header.stamp.sec * 10**9 + ma.markers[0].header.stamp.nanosec
+        doc = docs.get(stamp)
+        if doc is None:
+            continue
+        spheres = {m.id: m for m in ma.markers if m.ns == "apples"}
+        texts = {m.id for m in ma.markers if m.ns == "ids" and m.type == Marker.TEXT_VIEW_FACING}
+        arrows = [m for m in ma.markers if m.ns == "axes"]
+        for a in doc["apples"]:
+            if a["radius_m"] is None or a["X_m"] is None:
+                continue
+            sph = spheres[a["ID"]]
+            assert sph.type == Marker.SPHERE and abs(sph.scale.x - 2 * a["radius_m"]) < 1e-9
+            assert abs(sph.pose.position.z - a["Z_m"]) < 1e-9 and sph.lifetime.nanosec + sph.lifetime.sec > 0
+            assert a["ID"] in texts
+            checked += 1
+        for arrow in arrows:
+            assert len(arrow.points) == 2 and arrow.color.a == 1.0
+    assert checked >= 20
+    poses = {p.header.stamp.sec * 10**9 + p.header.stamp.nanosec: p for p in outputs["poses"]}
+    matched = 0
+    for stamp, doc in docs.items():
+        p = poses.get(stamp)
+        if p is None:
+            continue
+        assert len(p.poses) == len(doc["apples"])
+        for pose, a in zip(p.poses, doc["apples"]):
+            if a["axis_x"] is None:
+                continue
+            # The pose's z axis is the apple axis: R(q) e_z == axis.
+            x, y, z, w = pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w
+            ez = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+            assert np.allclose(ez, [a["axis_x"], a["axis_y"], a["axis_z"]], atol=1e-6)
+            matched += 1
+    assert matched >= 10
+    assert outputs["debug"] and outputs["debug"][0].encoding == "rgb8"
+    assert (outputs["debug"][0].width, outputs["debug"][0].height) == (640, 480)
+
+
+def _publish_garbage_then_the_bag(ctx, bag_path: Path, topics, received: list[str], log: Path,
+                                  outputs: dict[str, list]) -> None:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo, Image
     from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PoseArray
     from std_msgs.msg import Header, String
+    from visualization_msgs.msg import MarkerArray
 
     from applefit.bag import iter_messages
     from nodes.common import to_ros
@@ -183,6 +234,9 @@ def _publish_garbage_then_the_bag(ctx, bag_path: Path, topics, received: list[st
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         truth = node.create_publisher(String, topics.ground_truth, latched)
         node.create_subscription(String, "/apple_estimator/apples_json", lambda m: received.append(m.data), reliable)
+        node.create_subscription(MarkerArray, "/apple_estimator/markers", lambda m: outputs["markers"].append(m), reliable)
+        node.create_subscription(PoseArray, "/apple_estimator/poses", lambda m: outputs["poses"].append(m), reliable)
+        node.create_subscription(Image, "/apple_estimator/debug_image", lambda m: outputs["debug"].append(m), reliable)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         deadline = time.monotonic() + 30
