@@ -209,9 +209,10 @@ class AppleEstimator(Node):
         self.counts["truth"] += 1
 
         def add(m: Any) -> None:
-            gt = decode_ground_truth(m.data)
+            # Keep the text; the masks are decoded only for frames the worker measures.
+            stamp = int(json.loads(m.data)["stamp_ns"])
             with self._lock:
-                self.truth[gt.stamp_ns] = gt
+                self.truth[stamp] = m.data
                 while len(self.truth) > 256:
                     self.truth.popitem(last=False)
             waiting, self._awaiting_gt = self._awaiting_gt, []
@@ -286,7 +287,8 @@ class AppleEstimator(Node):
             return
         if self.p["masks"] == "gt":
             with self._lock:
-                frame.ground_truth = self.truth.get(frame.stamp_ns)
+                text = self.truth.get(frame.stamp_ns)
+            frame.ground_truth = None if text is None else decode_ground_truth(text)
             if frame.ground_truth is None:
                 self.counts["errors"] += 1
                 self.get_logger().warning("no ground truth for a frame (masks:=gt): skipped", throttle_duration_sec=5.0)
