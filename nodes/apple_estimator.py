@@ -12,7 +12,8 @@ worker thread; tracks apple IDs; publishes
 - ``~/poses`` geometry_msgs/PoseArray: each pose's z axis is the apple axis;
 - ``~/debug_image`` sensor_msgs/Image: the annotated image;
 - ``~/apples_json`` std_msgs/String: one JSON document per frame with the CSV fields;
-- ``~/apples`` applefit_msgs/AppleArray, when applefit_msgs is built and importable.
+- ``~/apples`` applefit_msgs/AppleArray and ``~/full_data`` applefit_msgs/AppleData (the thesis
+  message, one per apple), when applefit_msgs is built and importable.
 
 The worker queue is bounded: when processing falls behind, the oldest waiting
 frame is dropped (counted and logged) rather than letting latency grow.
@@ -149,11 +150,13 @@ class AppleEstimator(Node):
         self.pub_poses = pub(PoseArray, "~/poses")
         self.pub_debug = pub(Image, "~/debug_image", qos("reliable", 2))
         self.pub_json = pub(String, "~/apples_json")
-        self.pub_apples = None
+        self.pub_apples = self.pub_full_data = None
         try:
-            from applefit_msgs.msg import AppleArray  # only in a full ROS install with the package built
+            from applefit_msgs.msg import AppleArray, AppleData  # only in a full ROS install with the package built
 
             self.pub_apples = pub(AppleArray, "~/apples")
+            # The thesis topic: one AppleData (radius in cm) per apple.
+            self.pub_full_data = pub(AppleData, "~/full_data")
         except ImportError:
             log.info("applefit_msgs not importable: ~/apples (AppleArray) not published; ~/apples_json carries the same data")
         self._stop = threading.Event()
@@ -322,6 +325,7 @@ class AppleEstimator(Node):
         self.pub_json.publish(String(data=json.dumps(doc, separators=(",", ":"))))
         if self.pub_apples is not None:
             self.pub_apples.publish(self._apple_array(result, header))
+            self._publish_full_data(result, header)
         if self.p["publish_debug_image"] and self.pub_debug.get_subscription_count():
             img = annotate(frame.rgb, result.apples, frame.intrinsics, ids=result.ids, masks=result.measurement.masks)
             self.pub_debug.publish(image_from_rgb(img, header))
@@ -390,6 +394,17 @@ class AppleEstimator(Node):
             m.score = float(score)
             msg.apples.append(m)
         return msg
+
+    def _publish_full_data(self, result: FrameResult, header: Any) -> None:
+        from applefit_msgs.msg import AppleData
+
+        for a in result.apples:
+            m = AppleData()
+            m.header = header
+            m.center.x, m.center.y, m.center.z = (float(x) for x in np.asarray(a.center, float))
+            m.radius = 100.0 * float(a.radius)
+            m.theta = float(a.theta)
+            self.pub_full_data.publish(m)
 
     def _log_stats(self) -> None:
         if self.p["masks"] == "gt":
