@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="camera distance range of the apple centers, m (default 0.3 1.0)")
     parser.add_argument("--outliers", type=float, default=0.1, help="outlier fraction (default 0.1)")
     parser.add_argument("--iterations", type=int, default=1000, help="pyransac3d maxIteration (default 1000)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="time each fit this many times and keep the fastest (default 3: a shared machine's "
+                             "other processes inflate single timings)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU")
     parser.add_argument("--skip", nargs="*", default=[], choices=["pyransac3d", "skspatial"],
@@ -109,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         times: dict[str, list[float]] = {m: [] for m in methods}
         cpu: dict[str, list[float]] = {m: [] for m in methods}
         errs: dict[str, list[float]] = {m: [] for m in methods}
-        for pts, r_true, thr in clouds:
+        def make_fits(pts: np.ndarray, thr: float) -> dict[str, Callable[[], float]]:
             fits: dict[str, Callable[[], float]] = {
                 methods[0]: lambda: fit_sphere(pts, inlier_threshold_m=thr).radius,
                 methods[1]: lambda: fit_sphere(pts, inlier_threshold_m=thr, residual="orthogonal").radius,
@@ -119,8 +122,14 @@ def run(args: argparse.Namespace) -> int:
                                                                          maxIteration=args.iterations).radius)
             if "skspatial" not in args.skip:
                 fits[methods[-1]] = lambda: float(SkSphere.best_fit(pts).radius)
-            for name, fn in fits.items():
-                dt, dc, r = _timed(fn)
+            return fits
+
+        # One method at a time over all clouds: interleaving lets one library's caches and
+        # allocations slow the next.
+        for name in methods:
+            for pts, r_true, thr in clouds:
+                fn = make_fits(pts, thr)[name]
+                dt, dc, r = min(_timed(fn) for _ in range(max(args.repeats, 1)))
                 times[name].append(dt)
                 cpu[name].append(dc)
                 errs[name].append(r - r_true)
@@ -132,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             rows.append([size, m, float(np.median(t)), float(np.percentile(t, 95)), float(np.median(cpu[m]) * 1e3),
                          float(np.median(t) / (base * 1e3)),
                          float(np.nanmean(np.abs(e))), float(np.nanmean(e)), float(np.sqrt(np.nanmean(e * e)))])
-    print(f"# applefit bench geometry: {args.apples} caps per size, distance {args.distance[0]}-{args.distance[1]} m, "
+    print(f"# applefit bench geometry: {args.apples} caps per size, best of {args.repeats} runs each, distance {args.distance[0]}-{args.distance[1]} m, "
           f"half-angle 30-70 deg, radius 30-47.5 mm, {args.outliers:.0%} outliers, D435 noise along rays{pinned}")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"# load average at the end: {load:.1f} (wall times include waiting for other processes; "
