@@ -97,7 +97,9 @@ def annotate(rgb: np.ndarray, apples: Sequence[AppleEstimate], intrinsics: Camer
             label += f" d={200.0 * a.radius:.1f}cm"
         if not a.ok:
             label += f" ({a.status})"
-        org = (int(np.clip(u + r_px * 0.75, 0, w - 60)), int(np.clip(v - r_px * 0.75, 12, h - 4)))
+        (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
+        x = u + r_px * 0.75 if u + r_px * 0.75 + tw < w else u - r_px * 0.75 - tw  # beside the fruit, inside the image
+        org = (int(np.clip(x, 0, max(0, w - tw))), int(np.clip(v - r_px * 0.75, th + 2, h - 4)))
         cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), thick + 2, cv2.LINE_AA)
         cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, font, TEXT_RGB, thick, cv2.LINE_AA)
     if header:
