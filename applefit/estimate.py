@@ -148,7 +148,7 @@ def _recommend(out: AppleEstimate, sphere: SphereFit | None, sil: CircleEstimate
                sil_sigma: float, border: bool, cfg: GeometryConfig, expected: float) -> None:
     """Inverse-variance weighting of the sphere fit and the silhouette estimate (caliper or circle)."""
     s_ok = sphere is not None and sphere.ok and np.isfinite(sphere.radius_sigma_m)
-    c_ok = np.isfinite(sil.radius_m) and np.isfinite(sil_sigma) and not border
+    c_ok = np.isfinite(sil.radius_m) and np.isfinite(sil_sigma)
     s_sig = _sphere_sigma(sphere, cfg, out.cap_angle_deg, expected, out.mask_fill) if s_ok else math.nan
     if s_ok:
         out.sphere_radius_sigma = s_sig
@@ -183,8 +183,7 @@ def _recommend(out: AppleEstimate, sphere: SphereFit | None, sil: CircleEstimate
     elif s_ok:
         out.center, out.radius, out.radius_sigma = sphere.center.copy(), sphere.radius, s_sig
         out.method = "sphere"
-        out.method_reason = ("mask touches the image border: its silhouette is truncated" if border
-                             else "no silhouette estimate")
+        out.method_reason = "no silhouette estimate"
     elif c_ok:
         out.center, out.radius, out.radius_sigma = sil.center.copy(), sil.radius_m, sil_sigma
         out.method = sil_name
@@ -293,6 +292,14 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
         expected = expected_radius_sigma(fit_pts, np.concatenate([sil.center, [sil.radius_m]]),
                                          noise_sigma_m=noise.sigma_z_m(z_med),
                                          covariance_inflation=len(fit_pts) / n_eff)
+    if out.touches_border and np.isfinite(pc.radius_m):
+        # A mask cut by the image border has a truncated silhouette: the caliper is meaningless and
+        # the circle may have lost up to the depth of the cut (how far its circle leaves the image).
+        cu, cv_, crad = out.circle_px
+        inside = min(cu + 0.5, k.width - 0.5 - cu, cv_ + 0.5, k.height - 0.5 - cv_)
+        cut_m = max(crad - inside, 0.0) * float(np.linalg.norm(pc.center)) / k.fx
+        sil, sil_name = pc, "circle_pc"
+        sil_sigma = math.hypot(_silhouette_sigma(pc, fill=1.0, n_eff=n_eff, cfg=cfg, focal_px=k.fx), cut_m)
     _recommend(out, sphere, sil, sil_name, sil_sigma, out.touches_border, cfg, expected)
     if sphere is None:
         out.status = "too_few_points"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import cv2
 import numpy as np
@@ -175,7 +176,10 @@ def test_bad_apples_get_statuses_not_exceptions():
     d2, m2 = scene([0.3, 0.0, 0.6], 0.04)
     assert m2[:, -1].any()
     (e,) = estimate_apples(d2, K, [m2])
-    assert e.status == "touches_border" and e.touches_border and e.method == "sphere"
+    assert e.status == "touches_border" and e.touches_border and e.method == "weighted"
+    # the cut silhouette is distrusted by the depth of the cut: the sphere carries the estimate
+    weight = float(re.search(r"sphere weight ([0-9.]+)", e.method_reason).group(1))
+    assert "circle_pc" in e.method_reason and weight > 0.9
     assert e.radius == pytest.approx(0.04, abs=1e-3)
     # every NaN comes with a non-ok status
     for e in estimate_apples(depth, K, [mask, tiny, np.zeros_like(mask)]):

@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     print(_method_table([(label, [r for r, vv in zip(inside, vis) if lo <= vv < hi]) for lo, hi, label in VIS_BINS]))
 
     border = [r for r in rows if r["est"].status == "touches_border"]
-    print(f"\n## apples cut by the image border (status touches_border, recommended = sphere fit): {len(border)}")
+    print(f"\n## apples cut by the image border (status touches_border; circle_pc sigma includes the cut): {len(border)}")
     print(_method_table([("all distances", border)] + [(f"{lo}-{hi} m", [r for r in border
                                                                           if lo <= r["gt"].center[2] < hi])
                                                         for lo, hi in ((0.3, 1.0), (1.0, 2.0))]))
