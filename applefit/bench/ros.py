@@ -116,6 +116,7 @@ def bench_live(args: argparse.Namespace, work: Path, *, fps: float, duration_s: 
     bag = _bag(args, work, fps, f"bench{int(fps)}")
     env = _env(domain)
     lat_csv = work / f"{name}_latency.csv"
+    lat_csv.unlink(missing_ok=True)
     logs = {n: work / f"{name}_{n}.log" for n in ("est", "rx", "play")}
     est = _node("nodes.apple_estimator", {"masks": args.masks, "stats_period_s": 5.0,
                                           "qos_reliability": args.qos}, env, logs["est"])
@@ -126,7 +127,7 @@ def bench_live(args: argparse.Namespace, work: Path, *, fps: float, duration_s: 
     try:
         t0 = time.monotonic()
         # Wait for the first result (models loaded, topics matched), then measure for duration_s.
-        while time.monotonic() - t0 < 90 and not (lat_csv.exists() and lat_csv.stat().st_size > 60):
+        while time.monotonic() - t0 < 90 and not (lat_csv.exists() and lat_csv.read_text().count("\n") >= 6):
             if est.poll() is not None:
                 raise AppleFitError(f"apple_estimator exited: {logs['est'].read_text()[-2000:]}")
             time.sleep(0.2)
@@ -137,8 +138,8 @@ def bench_live(args: argparse.Namespace, work: Path, *, fps: float, duration_s: 
     finally:
         for p in (play, est, rx):
             _stop(p)
-    rows = np.genfromtxt(lat_csv, delimiter=",", names=True)
-    rows = np.atleast_1d(rows)
+    rows = np.atleast_1d(np.genfromtxt(lat_csv, delimiter=",", names=True))
+    rows = rows[5:]  # the first results include start-up (model sessions, first allocations)
     if rows.size == 0:
         raise AppleFitError(f"no results received; estimator log: {logs['est'].read_text()[-2000:]}")
     lat = rows["latency_ms"]
