@@ -45,7 +45,7 @@ tracker:
   center_weight: 1.0           # cost = center_weight * distance / gate_m + mask_weight * (1 - IoU)
   mask_weight: 1.0
   max_missed: 5                # frames a track survives without a match (short occlusions keep the ID)
-  min_hits: 2                  # frames an apple must be matched in to be counted
+  min_hits: 3                  # frames an apple must be matched in to be counted (short false positives do not count)
   velocity_alpha: 0.5          # smoothing of the per-track velocity (camera motion)
 
 detect:

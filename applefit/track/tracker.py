@@ -37,7 +37,7 @@ class TrackerConfig:
     #: Frames a track may go unmatched before it is closed.
     max_missed: int = 5
     #: Frames a track must be matched in to count as an apple (1 counts every detection).
-    min_hits: int = 2
+    min_hits: int = 3
     #: Smoothing of the per-track velocity (0 = constant position, 1 = last displacement only).
     velocity_alpha: float = 0.5
 
