@@ -97,13 +97,42 @@ class GroundTruthMeasure:
         return Measurement(list(apples), masks, keypoints, np.ones(len(keep)), truth)
 
 
-class PipelineMeasure:
-    """Measure with the detection pipeline (bundled ONNX models by default)."""
+def duplicate_masks(masks: np.ndarray, scores: np.ndarray, *, max_covered: float = 0.7) -> np.ndarray:
+    """Boolean keep-mask: drop a mask mostly covered by a higher-scoring one.
 
-    def __init__(self, config_path: str | Path | None = None) -> None:
+    Visible masks of different apples never overlap (the nearer one hides the other),
+    so a mask that lies mostly inside another is the same apple detected twice.
+    """
+    n = len(masks)
+    keep = np.ones(n, dtype=bool)
+    if n < 2:
+        return keep
+    flat = np.asarray(masks, bool).reshape(n, -1).astype(np.float32)
+    inter = flat @ flat.T
+    area = np.maximum(np.diag(inter), 1.0)
+    for i in np.argsort(-np.asarray(scores, float)):
+        if not keep[i]:
+            continue
+        covered = inter[i] / area  # share of each other mask inside mask i
+        dup = (covered >= max_covered) & keep
+        dup[i] = False
+        dup &= np.asarray(scores) <= scores[i]
+        keep &= ~dup
+    return keep
+
+
+class PipelineMeasure:
+    """Measure with the detection pipeline (bundled ONNX models by default).
+
+    Masks mostly covered by a higher-scoring mask (``max_covered``) are dropped as
+    duplicate detections, so one apple does not get two IDs.
+    """
+
+    def __init__(self, config_path: str | Path | None = None, *, max_covered: float = 0.7) -> None:
         from applefit.detect import Pipeline  # loads the models; ModelError if missing
 
         self.pipeline = Pipeline.from_config(config_path)
+        self.max_covered = float(max_covered)
 
     def __call__(self, frame: FrameLike) -> Measurement:
         res = self.pipeline.process(frame.rgb, frame.depth, frame.intrinsics, depth_scale=frame.depth_scale)
@@ -113,12 +142,18 @@ class PipelineMeasure:
         if kp.shape != (n, 3, 3):
             kp = np.zeros((n, 3, 3))
         scores = np.asarray(res.scores, dtype=float).reshape(-1) if n else np.zeros(0)
+        apples = list(res.apples)
+        keep = duplicate_masks(masks, scores, max_covered=self.max_covered) if n else np.zeros(0, bool)
+        if n and not keep.all():
+            masks, kp, scores = masks[keep], kp[keep], scores[keep]
+            apples = [a for a, k in zip(apples, keep) if k]
+            n = len(apples)
         truth: list[Any] = [None] * n
         gt = getattr(frame, "ground_truth", None)
         if gt is not None and n:
             idx = match_truth(masks, gt.masks())
             truth = [None if j is None else gt.apples[j] for j in idx]
-        return Measurement(list(res.apples), masks, kp, scores, truth)
+        return Measurement(apples, masks, kp, scores, truth)
 
 
 def make_measure(mode: str = "model", *, config_path: str | Path | None = None) -> Measure:
