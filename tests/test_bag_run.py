@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -130,3 +131,26 @@ def test_an_interrupted_run_keeps_every_finished_frame(bag, tmp_path):
     assert len(msgs) >= len(frames)
     for f in frames:
         assert len(msgs[f][3].apples) == int((table["frame"] == f).sum())
+
+
+MODELS = Path(__file__).resolve().parents[1] / "applefit" / "models"
+
+
+@pytest.mark.skipif(not ((MODELS / "apple_seg.onnx").is_file() and (MODELS / "apple_pose.onnx").is_file()),
+                    reason="bundled detection models not present")
+def test_detection_models_on_a_tree_row_bag(tmp_path):
+    path = tmp_path / "row.mcap"
+    write_synthetic_bag(path, frames=10, fps=10, speed_mps=0.2, renderer="treerow", seed=4)
+    summary = run_bag(path, tmp_path / "out", mode="model", progress=False, images=False)
+    assert summary.frames == 10
+    table = read_apples_csv(tmp_path / "out" / "apples.csv")
+    # Loose checks: the models are the detect issue's; here the pipeline must run end to end,
+    # find most clearly visible apples and keep their IDs.
+    matched = table.select(np.isfinite(table["gt_id"]))
+    assert len(matched) >= 0.5 * len(table)
+    by_truth = defaultdict(set)
+    for i, g in zip(matched["ID"].tolist(), matched["gt_id"].astype(int).tolist()):
+        by_truth[g].add(i)
+    assert by_truth and np.mean([len(v) == 1 for v in by_truth.values()]) >= 0.7
+    ok = matched.select(matched["status"] == "ok")
+    assert np.median(2000 * np.abs(ok["radius_m"] - ok["gt_radius_m"])) < 10.0
