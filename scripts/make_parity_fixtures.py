@@ -4,12 +4,13 @@
 Needs the train extra (torch + ultralytics, .venv-train) and the trained .pt weights:
 
     .venv-train/bin/python scripts/make_parity_fixtures.py \
-        --seg runs/train/apple_seg/weights/best.pt --pose runs/train/apple_pose/weights/best.pt
+        --seg runs/train/apple_seg_ft/weights/best.pt --pose runs/train/apple_pose/weights/best.pt
 
 Renders synthetic frames (seeds 300000+, never used for training), stores each as a JPEG
 (quality 92, to keep the fixtures small; the JPEG-decoded pixels are the reference input),
-runs ``YOLO.predict`` on the decoded BGR image at the models' size with the predict
-defaults conf=0.25, iou=0.7 and ``rect=False`` (square letterbox, as the fixed-size export), and saves boxes, scores, keypoints and masks (resized to the
+runs ``YOLO.predict`` on the decoded BGR image at each model's export size with the
+predict defaults conf=0.25, iou=0.7 and ``rect=False`` (square letterbox, as the
+fixed-size export), and saves boxes, scores, keypoints and masks (resized to the
 image with ultralytics' own ``scale_masks``, > 0.5, then ``np.packbits``) in
 tests/fixtures/detect/parity.npz.
 """
@@ -31,11 +32,12 @@ SEED0 = 300_000
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seg", type=Path, default=ROOT / "runs/train/apple_seg/weights/best.pt")
+    ap.add_argument("--seg", type=Path, default=ROOT / "runs/train/apple_seg_ft/weights/best.pt")
     ap.add_argument("--pose", type=Path, default=ROOT / "runs/train/apple_pose/weights/best.pt")
     ap.add_argument("--n", type=int, default=20, help="640x480 frames (default %(default)s)")
     ap.add_argument("--n-hd", type=int, default=2, help="extra 1280x720 frames (default %(default)s)")
-    ap.add_argument("--imgsz", type=int, default=320)
+    ap.add_argument("--seg-imgsz", type=int, default=416, help="size of the bundled segmentation export")
+    ap.add_argument("--pose-imgsz", type=int, default=320, help="size of the bundled pose export")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
 
@@ -67,9 +69,9 @@ def main() -> int:
         h, w = bgr.shape[:2]
         # rect=False: square letterbox, the input of the fixed-size ONNX export. (For .pt weights
         # YOLO.predict defaults to rect=True, a minimum-rectangle 320x256 input: another image.)
-        kw = dict(imgsz=args.imgsz, conf=conf, iou=iou, verbose=False, device="cpu", rect=False)
-        rs = seg.predict(bgr, **kw)[0]
-        rp = pose.predict(bgr, **kw)[0]
+        kw = dict(conf=conf, iou=iou, verbose=False, device="cpu", rect=False)
+        rs = seg.predict(bgr, imgsz=args.seg_imgsz, **kw)[0]
+        rp = pose.predict(bgr, imgsz=args.pose_imgsz, **kw)[0]
         if rs.masks is not None and len(rs.boxes):
             masks = ops.scale_masks(rs.masks.data[None].float(), (h, w))[0] > 0.5
             masks = masks.cpu().numpy()
@@ -92,7 +94,7 @@ def main() -> int:
     # Masks of image i: the next ceil(n_i * h_i * w_i / 8) bytes.
     np.savez_compressed(args.out / "parity.npz", counts_seg=np.array(counts_seg), counts_pose=np.array(counts_pose),
                         shapes=np.array(shapes), **arrays)
-    meta = {"images": names, "conf": conf, "iou": iou, "imgsz": args.imgsz, "ultralytics": ultralytics.__version__,
+    meta = {"images": names, "conf": conf, "iou": iou, "seg_imgsz": args.seg_imgsz, "pose_imgsz": args.pose_imgsz, "ultralytics": ultralytics.__version__,
             "torch": torch.__version__, "seg_weights": str(args.seg.name), "pose_weights": str(args.pose.name),
             "seeds": [s for s, _ in jobs], "command": " ".join(["scripts/make_parity_fixtures.py"] + sys.argv[1:])}
     (args.out / "parity.json").write_text(json.dumps(meta, indent=1))

@@ -89,7 +89,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--seg", type=Path, default=Path("runs/train/apple_seg/weights/best.pt"))
     v.add_argument("--pose", type=Path, default=Path("runs/train/apple_pose/weights/best.pt"))
     v.add_argument("--seg-onnx", type=Path, default=None, help="default: the bundled model")
-    v.add_argument("--imgsz", type=int, default=320)
+    v.add_argument("--seg-imgsz", type=int, default=416)
+    v.add_argument("--pose-imgsz", type=int, default=320)
     v.add_argument("--frames", type=int, default=200, help="test frames for the recall (seeds 200000+)")
     v.add_argument("--json", type=Path, default=Path("runs/eval.json"))
     v.set_defaults(_train_step=_run_eval)
@@ -269,12 +270,12 @@ def _run_eval(args: argparse.Namespace) -> int:
 
     ul = _ultralytics()
     out: dict[str, Any] = {}
-    for task, weights in (("segment", args.seg), ("pose", args.pose)):
+    for task, weights, imgsz in (("segment", args.seg, args.seg_imgsz), ("pose", args.pose, args.pose_imgsz)):
         data = Path(args.root) / f"{task}.yaml"
         if "test:" not in data.read_text():
             raise InputError(f"{data} has no test split: run 'applefit train data --root {args.root} --train 0 "
                              "--val 0 --test 200'")
-        m = ul.YOLO(str(weights)).val(data=str(data.resolve()), split="test", imgsz=args.imgsz, batch=16,
+        m = ul.YOLO(str(weights)).val(data=str(data.resolve()), split="test", imgsz=imgsz, batch=16,
                                       plots=False, device="cpu", workers=0, verbose=False,
                                       project=str(Path("runs/val").resolve()), name=task, exist_ok=True)
         res = {"box_map50": float(m.box.map50), "box_map50_95": float(m.box.map),
