@@ -164,16 +164,17 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = "model", topics: Ba
     def read_ahead() -> Any:
         frame = first
         while frame is not None:
-            yield frame, sum(reader.stats.messages.values()) - reader.stats.messages[gt_topic]
+            done = sum(reader.stats.messages.values()) - reader.stats.messages[gt_topic]
+            yield frame, processor.prepare(frame), done
             frame = next(frames, None)
 
-    # Reading/decoding, measuring and writing overlap in three threads (cv2, numpy, zlib and
-    # onnxruntime release the GIL); results are still written in frame order.
-    source = _Background(read_ahead(), depth=3)
+    # Reading + detection, geometry + tracking, and writing overlap in three threads (cv2,
+    # numpy, zlib and onnxruntime release the GIL); results are still written in frame order.
+    source = _Background(read_ahead(), depth=2)
     sink = _Writer(outputs.write, depth=3)
     try:
-        for frame, done in source:
-            result = processor(frame)
+        for frame, prepared, done in source:
+            result = processor(frame, prepared)
             sink.put(frame, result)
             truth_ids.update({int(g.apple_id) for g in result.measurement.truth if g is not None})
             bar.update(done, processor.count, processor.apples)

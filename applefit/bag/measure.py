@@ -45,6 +45,9 @@ class Measurement:
         return len(self.apples)
 
 
+#: ``measure(frame) -> Measurement``. The built-in measures also split it in two,
+#: ``prepare(frame)`` (detection: masks, keypoints, scores) and ``finish(frame, prepared)``
+#: (geometry), so ``applefit run`` can detect the next frame while measuring this one.
 Measure = Callable[[FrameLike], Measurement]
 
 
@@ -80,9 +83,8 @@ class GroundTruthMeasure:
         self.min_visible_fraction = float(min_visible_fraction)
         self.options = dict(estimate_options or {})
 
-    def __call__(self, frame: FrameLike) -> Measurement:
-        from applefit.estimate import estimate_apples
-
+    def prepare(self, frame: FrameLike) -> Measurement:
+        """The masks, keypoints and truth of the apples to measure (no geometry yet)."""
         gt = frame.ground_truth
         if gt is None:
             raise InputError("ground-truth masks requested but this frame has no ground truth "
@@ -90,12 +92,25 @@ class GroundTruthMeasure:
         masks = gt.masks()
         keep = [i for i, a in enumerate(gt.apples)
                 if masks[i].sum() >= self.min_mask_px and a.visible_fraction >= self.min_visible_fraction]
-        masks = masks[keep]
         keypoints = gt.keypoints()[keep] if keep else np.zeros((0, 3, 3))
-        truth = [gt.apples[i] for i in keep]
-        apples = estimate_apples(frame.depth, frame.intrinsics, masks, keypoints=keypoints,
-                                 depth_scale=frame.depth_scale, **self.options) if keep else []
-        return Measurement(list(apples), masks, keypoints, np.ones(len(keep)), truth)
+        return Measurement([], masks[keep], keypoints, np.ones(len(keep)), [gt.apples[i] for i in keep])
+
+    def finish(self, frame: FrameLike, found: Measurement) -> Measurement:
+        """The geometry of each prepared apple."""
+        found.apples = _estimate(frame, found, self.options)
+        return found
+
+    def __call__(self, frame: FrameLike) -> Measurement:
+        return self.finish(frame, self.prepare(frame))
+
+
+def _estimate(frame: FrameLike, found: Measurement, options: dict[str, Any]) -> list[AppleEstimate]:
+    from applefit.estimate import estimate_apples
+
+    if not len(found.masks):
+        return []
+    return list(estimate_apples(frame.depth, frame.intrinsics, found.masks, keypoints=found.keypoints,
+                                depth_scale=frame.depth_scale, **options))
 
 
 def duplicate_masks(masks: np.ndarray, scores: np.ndarray, *, max_covered: float = 0.7) -> np.ndarray:
@@ -135,26 +150,32 @@ class PipelineMeasure:
         self.pipeline = Pipeline.from_config(config_path)
         self.max_covered = float(max_covered)
 
-    def __call__(self, frame: FrameLike) -> Measurement:
-        res = self.pipeline.process(frame.rgb, frame.depth, frame.intrinsics, depth_scale=frame.depth_scale)
-        masks = np.asarray(res.masks, dtype=bool)
-        n = len(res.apples)
-        kp = np.asarray(res.keypoints, dtype=float) if n else np.zeros((0, 3, 3))
-        if kp.shape != (n, 3, 3):
-            kp = np.zeros((n, 3, 3))
-        scores = np.asarray(res.scores, dtype=float).reshape(-1) if n else np.zeros(0)
-        apples = list(res.apples)
-        keep = duplicate_masks(masks, scores, max_covered=self.max_covered) if n else np.zeros(0, bool)
-        if n and not keep.all():
+    def prepare(self, frame: FrameLike) -> Measurement:
+        """Detection (both models), keypoint matching, duplicate removal, truth matching; no geometry."""
+        p = self.pipeline
+        seg, pose, index = p.detect(frame.rgb)
+        masks = np.asarray(seg.masks, dtype=bool)
+        n = len(seg)
+        kp = p.keypoints_for(n, pose, index) if n else np.zeros((0, 3, 3))
+        scores = np.asarray(seg.scores, dtype=float).reshape(-1) if n else np.zeros(0)
+        if n > 1:
+            keep = duplicate_masks(masks, scores, max_covered=self.max_covered)
             masks, kp, scores = masks[keep], kp[keep], scores[keep]
-            apples = [a for a, k in zip(apples, keep) if k]
-            n = len(apples)
+            n = len(masks)
         truth: list[Any] = [None] * n
         gt = getattr(frame, "ground_truth", None)
         if gt is not None and n:
             idx = match_truth(masks, gt.masks())
             truth = [None if j is None else gt.apples[j] for j in idx]
-        return Measurement(apples, masks, kp, scores, truth)
+        return Measurement([], masks.reshape(n, *frame.depth.shape[:2]), kp, scores, truth)
+
+    def finish(self, frame: FrameLike, found: Measurement) -> Measurement:
+        """The geometry of each detected apple."""
+        found.apples = _estimate(frame, found, self.pipeline.geometry_options)
+        return found
+
+    def __call__(self, frame: FrameLike) -> Measurement:
+        return self.finish(frame, self.prepare(frame))
 
 
 def make_measure(mode: str = "model", *, config_path: str | Path | None = None) -> Measure:

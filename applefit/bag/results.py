@@ -61,8 +61,13 @@ class FrameProcessor:
         self.count = 0
         self.apples = 0
 
-    def __call__(self, frame: Any) -> FrameResult:
-        m = self.measure(frame)
+    def prepare(self, frame: Any) -> Any:
+        """The first half of the measure (detection) when it has one, else None."""
+        prepare = getattr(self.measure, "prepare", None)
+        return prepare(frame) if prepare is not None else None
+
+    def __call__(self, frame: Any, prepared: Any = None) -> FrameResult:
+        m = self.measure(frame) if prepared is None else self.measure.finish(frame, prepared)  # type: ignore[attr-defined]
         centers = np.array([a.center for a in m.apples], dtype=float).reshape(-1, 3)
         masks = m.masks if len(m.apples) else np.zeros((0,) + frame.depth.shape[:2], dtype=bool)
         ids = self.tracker.update(frame.stamp_ns, centers, masks, radii=[a.radius for a in m.apples])
