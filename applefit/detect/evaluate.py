@@ -97,3 +97,109 @@ def evaluate_frames(model: object, frames: Iterable[object], *, min_visible: flo
         vis = np.array([a.visible_fraction for a in frame.apples], float)  # type: ignore[attr-defined]
         stats.add(det, frame.masks, vis, min_visible=min_visible)  # type: ignore[attr-defined]
     return stats
+
+
+# ------------------------------------------------------------------------------ COCO-style AP at 0.5
+
+def oks(pred_kpts: np.ndarray, gt_kpts: np.ndarray, gt_area: np.ndarray, *, sigma: float | None = None) -> np.ndarray:
+    """(P, G) object keypoint similarity; ``gt_kpts`` (G, K, 3) with visibility > 0 for labelled points.
+
+    OKS = mean over labelled keypoints of exp(-d^2 / (2 (2 sigma)^2 (0.53 area))), area = box area
+    (ultralytics ``kpt_iou``); ground truth without labelled keypoints gets OKS 0. The default
+    sigma is ultralytics' for non-COCO skeletons, 1 / number of keypoints, so the values equal
+    those of its PoseValidator.
+    """
+    k = gt_kpts.shape[1]
+    s = (1.0 / k) if sigma is None else sigma
+    d2 = ((pred_kpts[:, None, :, :2] - gt_kpts[None, :, :, :2]) ** 2).sum(-1)  # (P, G, K)
+    e = d2 / ((2 * s) ** 2 * (0.53 * gt_area[None, :, None] + 1e-9) * 2)
+    vis = gt_kpts[None, :, :, 2] > 0
+    n = vis.sum(-1)
+    return np.where(n > 0, (np.exp(-e) * vis).sum(-1) / np.maximum(n, 1), 0.0)
+
+
+@dataclass(slots=True)
+class AP50:
+    """Average precision at similarity 0.5, COCO rules: 101-point interpolation, ignored truth.
+
+    Detections matched to an ignored ground truth (unlabelled: too hidden, too small, or, for
+    keypoints, without any visible keypoint, as COCO's ``num_keypoints == 0``) count neither way.
+    """
+
+    scores: list[float] = field(default_factory=list)
+    tp: list[bool] = field(default_factory=list)
+    n_gt: int = 0
+
+    def add(self, sim: np.ndarray, scores: np.ndarray, ignore: np.ndarray, *, threshold: float = 0.5) -> None:
+        """``sim`` (D, G) similarity of detections to truth, ``scores`` (D,), ``ignore`` (G,) bool."""
+        ignore = np.asarray(ignore, bool)
+        self.n_gt += int((~ignore).sum())
+        taken = np.zeros(len(ignore), bool)
+        for d in np.argsort(-np.asarray(scores), kind="stable"):  # COCO: best detections first
+            cand = np.nonzero((sim[d] >= threshold) & ~taken)[0] if sim.shape[1] else np.zeros(0, int)
+            real = cand[~ignore[cand]]
+            if real.size:
+                g = real[np.argmax(sim[d, real])]
+                taken[g] = True
+                self.scores.append(float(scores[d]))
+                self.tp.append(True)
+            elif cand.size:
+                taken[cand[np.argmax(sim[d, cand])]] = True  # matched an ignored apple: not counted
+            else:
+                self.scores.append(float(scores[d]))
+                self.tp.append(False)
+
+    @property
+    def value(self) -> float:
+        if self.n_gt == 0:
+            return float("nan")
+        order = np.argsort(-np.asarray(self.scores), kind="stable")
+        tp = np.asarray(self.tp, float)[order]
+        ctp, cfp = np.cumsum(tp), np.cumsum(1 - tp)
+        recall = ctp / self.n_gt
+        precision = ctp / np.maximum(ctp + cfp, 1e-9)
+        precision = np.maximum.accumulate(precision[::-1])[::-1] if precision.size else precision
+        grid = np.linspace(0, 1, 101)
+        idx = np.searchsorted(recall, grid, side="left")
+        return float(np.mean([precision[i] if i < precision.size else 0.0 for i in idx]))
+
+
+def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object], *, min_visible: float = 0.3,
+                max_det: int = 100) -> dict[str, float]:
+    """Box and mask AP50 of ``seg_model``, box and keypoint-OKS AP50 of ``pose_model`` (COCO rules).
+
+    Ground truth = the apples of :class:`~applefit.detect.labels.LabelPolicy` (the training
+    labels); the others are ignored regions. Keypoint AP ignores apples without a visible keypoint.
+    Also returns recall and precision at conf 0.25 for apples >= ``min_visible`` visible.
+    """
+    from applefit.detect.labels import keep_instances
+
+    box_ap, mask_ap, pbox_ap, kpt_ap = AP50(), AP50(), AP50(), AP50()
+    recall = RecallStats()
+    n_frames = 0
+    for f in frames:
+        n_frames += 1
+        vis = np.array([a.visible_fraction for a in f.apples], float)  # type: ignore[attr-defined]
+        masks = np.asarray(f.masks, bool)  # type: ignore[attr-defined]
+        labelled = keep_instances(masks, vis) if len(vis) else np.zeros(0, bool)
+        gt_boxes = mask_boxes(masks)
+        seg = seg_model.predict(f.rgb, conf=0.001, max_det=max_det)  # type: ignore[attr-defined]
+        box_ap.add(box_iou(seg.boxes, gt_boxes) if len(seg) else np.zeros((0, len(vis))), seg.scores, ~labelled)
+        mask_ap.add(mask_iou(seg.masks, masks) if len(seg) else np.zeros((0, len(vis))), seg.scores, ~labelled)
+        keep = seg.scores > 0.25
+        recall.add(Detections(boxes=seg.boxes[keep], scores=seg.scores[keep], classes=seg.classes[keep],
+                              masks=seg.masks[keep]), masks, vis, min_visible=min_visible)
+        pose = pose_model.predict(f.rgb, conf=0.001, max_det=max_det)  # type: ignore[attr-defined]
+        kp = np.asarray(f.keypoints, float).copy()  # type: ignore[attr-defined]
+        h, w = masks.shape[1:] if masks.ndim == 3 else (0, 0)
+        inside = (kp[..., 0] >= 0) & (kp[..., 0] < w) & (kp[..., 1] >= 0) & (kp[..., 1] < h)
+        kp[..., 2] = ((kp[..., 2] > 0) & inside).astype(float)
+        area = np.prod(gt_boxes[:, 2:] - gt_boxes[:, :2], axis=1)
+        pbox_ap.add(box_iou(pose.boxes, gt_boxes) if len(pose) else np.zeros((0, len(vis))), pose.scores, ~labelled)
+        kpt_ap.add(oks(pose.keypoints, kp, area) if len(pose) and len(vis) else np.zeros((len(pose), len(vis))),
+                   pose.scores, ~labelled | (kp[..., 2].sum(-1) == 0))
+    return {"frames": n_frames, "seg_box_ap50": box_ap.value, "seg_mask_ap50": mask_ap.value,
+            "pose_box_ap50": pbox_ap.value, "kpt_oks_ap50": kpt_ap.value, "kpt_instances": kpt_ap.n_gt,
+            "apples_labelled": mask_ap.n_gt, f"apples_ge_{int(min_visible * 100)}pct_visible": recall.n_truth,
+            "box_recall": recall.box_recall, "mask_recall": recall.mask_recall, "precision": recall.precision,
+            "median_mask_iou": float(np.median(recall.mask_ious)) if recall.mask_ious else float("nan")}

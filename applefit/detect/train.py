@@ -89,6 +89,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--seg", type=Path, default=Path("runs/train/apple_seg/weights/best.pt"))
     v.add_argument("--pose", type=Path, default=Path("runs/train/apple_pose/weights/best.pt"))
     v.add_argument("--seg-onnx", type=Path, default=None, help="default: the bundled model")
+    v.add_argument("--pose-onnx", type=Path, default=None, help="default: the bundled model")
+    v.add_argument("--skip-ultralytics", action="store_true", help="only the ONNX evaluation")
     v.add_argument("--seg-imgsz", type=int, default=416)
     v.add_argument("--pose-imgsz", type=int, default=320)
     v.add_argument("--frames", type=int, default=200, help="test frames for the recall (seeds 200000+)")
@@ -261,23 +263,25 @@ def _run_fit(args: argparse.Namespace) -> int:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    """mAP50 of boxes, masks and keypoints (OKS) by ultralytics' own validator on the test split, and
-    applefit's recall of apples >= 30 % visible with the ONNX model on the same held-out frames."""
-    from applefit.detect.evaluate import evaluate_frames
+    """Held-out metrics: ultralytics' own validator (.pt) on the test split, and applefit's COCO-style
+    AP50 (ignoring unlabelled apples, and for keypoints apples without a visible keypoint, which
+    ultralytics' validator counts as misses) plus recall of apples >= 30 % visible, with the ONNX
+    models on freshly rendered test frames (seeds 200000+)."""
+    from applefit.detect.evaluate import evaluate_ap
     from applefit.detect.model import YoloModel
-    from applefit.detect.pipeline import BUNDLED_SEG
+    from applefit.detect.pipeline import BUNDLED_POSE, BUNDLED_SEG
     from applefit.synth import render_frame
 
-    ul = _ultralytics()
     out: dict[str, Any] = {}
-    for task, weights, imgsz in (("segment", args.seg, args.seg_imgsz), ("pose", args.pose, args.pose_imgsz)):
+    jobs = [("segment", args.seg, args.seg_imgsz), ("pose", args.pose, args.pose_imgsz)]
+    for task, weights, imgsz in [] if args.skip_ultralytics else jobs:
         data = Path(args.root) / f"{task}.yaml"
         if "test:" not in data.read_text():
             raise InputError(f"{data} has no test split: run 'applefit train data --root {args.root} --train 0 "
                              "--val 0 --test 200'")
-        m = ul.YOLO(str(weights)).val(data=str(data.resolve()), split="test", imgsz=imgsz, batch=16,
-                                      plots=False, device="cpu", workers=0, verbose=False,
-                                      project=str(Path("runs/val").resolve()), name=task, exist_ok=True)
+        m = _ultralytics().YOLO(str(weights)).val(
+            data=str(data.resolve()), split="test", imgsz=imgsz, batch=16, plots=False, device="cpu", workers=0,
+            verbose=False, project=str(Path("runs/val").resolve()), name=task, exist_ok=True)
         res = {"box_map50": float(m.box.map50), "box_map50_95": float(m.box.map),
                "box_precision": float(m.box.mp), "box_recall": float(m.box.mr)}
         if task == "segment":
@@ -287,11 +291,10 @@ def _run_eval(args: argparse.Namespace) -> int:
         out[task] = res
         print(task, json.dumps(res))
     seg = YoloModel(args.seg_onnx or BUNDLED_SEG, task="segment")
-    stats = evaluate_frames(seg, (render_frame(SEED_BASE["test"] + i) for i in range(args.frames)), min_visible=0.3)
-    out["recall_onnx"] = {"frames": args.frames, "apples_ge_30pct_visible": stats.n_truth,
-                          "box_recall": stats.box_recall, "mask_recall": stats.mask_recall,
-                          "precision": stats.precision, "median_mask_iou": float(np.median(stats.mask_ious))}
-    print("recall_onnx", json.dumps(out["recall_onnx"]))
+    pose = YoloModel(args.pose_onnx or BUNDLED_POSE, task="pose")
+    frames = (render_frame(SEED_BASE["test"] + i) for i in range(args.frames))
+    out["onnx"] = evaluate_ap(seg, pose, frames, min_visible=0.3)
+    print("onnx", json.dumps(out["onnx"]))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=1))
     return 0
