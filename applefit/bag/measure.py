@@ -144,10 +144,20 @@ class PipelineMeasure:
     lower-scoring one is dropped as a duplicate detection, so one apple does not get two IDs.
     """
 
-    def __init__(self, config_path: str | Path | None = None, *, max_covered: float = 0.7) -> None:
+    def __init__(self, config_path: str | Path | None = None, *, max_covered: float = 0.7,
+                 threads: int | None = 1) -> None:
+        from applefit.config import load_section
         from applefit.detect import Pipeline  # loads the models; ModelError if missing
+        from applefit.detect.pipeline import DetectConfig
 
-        self.pipeline = Pipeline.from_config(config_path)
+        # onnxruntime's default (one spinning thread per core) fights the geometry and ROS
+        # threads for the cores: on the 2-core project machine under load one thread per model
+        # runs the segmentation model in 41-49 ms instead of 97 ms. ``detect.threads`` set in the
+        # YAML file wins; ``threads=None`` keeps onnxruntime's default.
+        overrides = {}
+        if threads is not None and load_section(DetectConfig, "detect", config_path).threads == 0:
+            overrides["threads"] = int(threads)
+        self.pipeline = Pipeline.from_config(config_path, **overrides)
         self.max_covered = float(max_covered)
 
     def prepare(self, frame: FrameLike) -> Measurement:

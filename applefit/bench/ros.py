@@ -70,10 +70,22 @@ def bench_run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
     # Warm-up (imports, model sessions, allocator) so the first timed run is not penalised.
     run_bag(bag, work / "run_warmup", mode=args.masks, progress=False, max_frames=5)
     for label, images in (("all outputs", True), ("no images", False)):
+        cpu0 = _cpu_s()
         s = run_bag(bag, work / f"run_{int(images)}", mode=args.masks, progress=False, images=images)
+        cpu = _cpu_s() - cpu0
+        # CPU seconds per frame do not depend on what else the machine runs: frames/s on an
+        # otherwise idle machine is at most cores / cpu_s_per_frame.
         out[label] = {"frames": s.frames, "seconds": round(s.seconds, 3), "frames_per_s": round(s.frames_per_s, 2),
-                      "apples": s.apples, "unique_apples": s.unique_apples}
+                      "cpu_s_per_frame": round(cpu / max(s.frames, 1), 4), "apples": s.apples,
+                      "unique_apples": s.unique_apples}
     return out
+
+
+def _cpu_s() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -180,7 +192,8 @@ def run(args: argparse.Namespace) -> int:
         if args.mode in ("run", "all"):
             results["run"] = bench_run(args, work)
             print(f"applefit run ({args.masks}): " + "; ".join(
-                f"{k}: {v['frames_per_s']} frames/s ({v['frames']} frames)" for k, v in results["run"].items()))
+                f"{k}: {v['frames_per_s']} frames/s, {1000 * v['cpu_s_per_frame']:.0f} ms CPU/frame ({v['frames']} frames)"
+                for k, v in results["run"].items()))
         if args.mode in ("latency", "all"):
             r = results["latency"] = bench_live(args, work, fps=args.latency_fps, duration_s=args.latency_s,
                                                 name="latency", domain=domain)
