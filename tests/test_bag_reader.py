@@ -195,3 +195,31 @@ def test_frames_before_the_first_camera_info_wait_for_it(tmp_path):
                info=False)
     with pytest.raises(BagError, match="camera_info"):
         list(BagReader(no_info).frames())
+
+
+def test_truncated_zstd_compressed_bag_is_salvaged_chunk_by_chunk(tmp_path):
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+    ts = typestore()
+    path = tmp_path / "z"
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)  # as `ros2 bag record` presets can
+    row = SphereRow.random(length_m=1.0, seed=2)
+    with writer:
+        conns = {t: writer.add_connection(t, m, typestore=ts) for t, m in (
+            (T.color, "sensor_msgs/msg/Image"), (T.depth, "sensor_msgs/msg/Image"),
+            (T.camera_info, "sensor_msgs/msg/CameraInfo"))}
+        for i in range(20):
+            v = render_spheres(row, i * 0.02, K, seed=i)
+            t = 10**18 + i * 66_000_000
+            writer.write(conns[T.camera_info], t, ts.serialize_cdr(camera_info_msg(K, t, "c"), "sensor_msgs/msg/CameraInfo"))
+            writer.write(conns[T.color], t, ts.serialize_cdr(image_msg(v.rgb, "rgb8", t, "c"), "sensor_msgs/msg/Image"))
+            writer.write(conns[T.depth], t, ts.serialize_cdr(image_msg(v.depth, "16UC1", t, "c"), "sensor_msgs/msg/Image"))
+    data = next(path.glob("*.mcap")).read_bytes()
+    assert len(list(BagReader(path).frames())) == 20
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    reader = BagReader(cut)
+    frames = list(reader.frames())
+    assert 5 <= len(frames) < 20 and "damaged" in reader.stats.error
+    assert [f.stamp_ns for f in frames] == [10**18 + i * 66_000_000 for i in range(len(frames))]

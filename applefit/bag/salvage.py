@@ -77,10 +77,9 @@ def _decompress(data: bytes, compression: str, size: int) -> bytes:
     if compression == "zstd":
         try:
             from compression import zstd  # Python >= 3.14
-            return zstd.decompress(data)
         except ImportError:
-            import zstandard  # rosbags' dependency on older Pythons
-            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+            from backports import zstd  # rosbags' dependency on older Pythons
+        return zstd.decompress(data)
     raise Damaged(f"unsupported chunk compression {compression!r}")
 
 
