@@ -160,9 +160,6 @@ class AppleEstimator(Node):
         except ImportError:
             log.info("applefit_msgs not importable: ~/apples (AppleArray) not published; ~/apples_json carries the same data")
         self._stop = threading.Event()
-        # The worker holds the GIL for long stretches of numpy glue; a shorter switch interval
-        # lets the executor thread take incoming images from DDS before its history overwrites them.
-        sys.setswitchinterval(0.0005)
         self.worker = threading.Thread(target=self._work, name="apple_estimator_worker", daemon=True)
         self.worker.start()
         self.stats_timer = self.create_timer(float(self.p["stats_period_s"]), self._log_stats)
@@ -255,6 +252,7 @@ class AppleEstimator(Node):
                                       "(masks:=gt): skipped", throttle_duration_sec=5.0)
 
     def _enqueue(self, item: tuple[Any, Any, Any]) -> None:
+        item = (*item[:3], time.monotonic())
         try:
             self.queue.put_nowait(item)
         except queue.Full:
@@ -272,10 +270,11 @@ class AppleEstimator(Node):
     def _work(self) -> None:
         while not self._stop.is_set():
             try:
-                cmsg, dmsg, k = self.queue.get(timeout=0.1)
+                cmsg, dmsg, k, queued_at = self.queue.get(timeout=0.1)
             except queue.Empty:
                 continue
             try:
+                self._timing = {"queue_ms": 1000 * (time.monotonic() - queued_at)}
                 self._process(cmsg, dmsg, k)
             except Exception as exc:  # noqa: BLE001 - keep the node alive on any per-frame failure
                 if not self.context.ok():
@@ -285,6 +284,7 @@ class AppleEstimator(Node):
                                         throttle_duration_sec=2.0)
 
     def _process(self, cmsg: Any, dmsg: Any, k: Any) -> None:
+        t0 = time.monotonic()
         frame = self.builder.build(cmsg, dmsg, k, color_topic=self.p["color_topic"], depth_topic=self.p["depth_topic"])
         if frame is None:
             return
@@ -297,6 +297,7 @@ class AppleEstimator(Node):
                 self.get_logger().warning("no ground truth for a frame (masks:=gt): skipped", throttle_duration_sec=5.0)
                 return
         result = self.processor(frame)
+        self._timing["processing_ms"] = 1000 * (time.monotonic() - t0)  # decode + measure + track
         self._publish(frame, result, cmsg.header)
         self.counts["processed"] += 1
 
@@ -318,6 +319,7 @@ class AppleEstimator(Node):
         doc = json.loads(result.to_json())
         latency_ms = (time.time_ns() - stamp_to_ns(header.stamp)) * 1e-6
         doc["latency_ms"] = latency_ms
+        doc["timing_ms"] = {k: round(v, 1) for k, v in getattr(self, "_timing", {}).items()}
         c = self.counts
         doc["dropped"] = c["dropped"]
         doc["counts"] = {"color": c["color"], "depth": c["depth"], "pairs": c["pairs"], "processed": c["processed"] + 1,

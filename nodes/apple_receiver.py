@@ -46,7 +46,7 @@ class AppleReceiver(Node):
         self.latency_file = None
         if self.p["latency_csv"]:
             self.latency_file = open(self.p["latency_csv"], "w", encoding="utf-8")  # noqa: SIM115 (closed in close())
-            self.latency_file.write("stamp_ns,received_ns,latency_ms,apples,frame,dropped,color_in,pairs,missed\n")
+            self.latency_file.write("stamp_ns,received_ns,latency_ms,apples,frame,dropped,color_in,pairs,missed,queue_ms,processing_ms\n")
         ev = SubscriptionEventCallbacks(incompatible_qos=incompatible_qos_logger(self, f"subscription {self.p['apples_topic']}"))
         self.sub = self.create_subscription(String, self.p["apples_topic"], self._on_apples,
                                             qos(self.p["qos_reliability"], 50, node=self), event_callbacks=ev)
@@ -73,7 +73,9 @@ class AppleReceiver(Node):
             self.latency_file.write(f"{stamp},{received_ns},{(received_ns - stamp) * 1e-6:.3f},{len(rows)},"
                                     f"{doc.get('frame', -1)},{doc.get('dropped', 0)},"
                                     f"{doc.get('counts', {}).get('color', -1)},{doc.get('counts', {}).get('pairs', -1)},"
-                                    f"{doc.get('counts', {}).get('missed', 0)}\n")
+                                    f"{doc.get('counts', {}).get('missed', 0)},"
+                                    f"{doc.get('timing_ms', {}).get('queue_ms', '')},"
+                                    f"{doc.get('timing_ms', {}).get('processing_ms', '')}\n")
             self.latency_file.flush()
         for r in rows:
             self.get_logger().debug(f"apple {r.get('ID')}: center ({r.get('X_m')}, {r.get('Y_m')}, {r.get('Z_m')}) m, "

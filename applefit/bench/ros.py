@@ -165,6 +165,9 @@ def bench_live(args: argparse.Namespace, work: Path, *, fps: float, duration_s: 
         "output_fps": round(rows.size / span, 2),
         "latency_ms_median": round(float(np.median(lat)), 1), "latency_ms_p95": round(float(np.percentile(lat, 95)), 1),
         "latency_ms_max": round(float(lat.max()), 1),
+        # Where the latency goes: waiting in the estimator's queue, then decoding + measuring.
+        "queue_ms_median": round(float(np.nanmedian(rows["queue_ms"])), 1),
+        "processing_ms_median": round(float(np.nanmedian(rows["processing_ms"])), 1),
         "frames_published_approx": frames_in,
         # Frames the estimator received, paired, and dropped from its queue (it was behind).
         "frames_received": int(rows["color_in"].max() - rows["color_in"].min() + 1),
@@ -198,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
             r = results["latency"] = bench_live(args, work, fps=args.latency_fps, duration_s=args.latency_s,
                                                 name="latency", domain=domain)
             print(f"node latency at {r['input_fps']:g} FPS in: median {r['latency_ms_median']} ms, "
-                  f"p95 {r['latency_ms_p95']} ms ({r['results']} results, {r['dropped']} dropped)")
+                  f"p95 {r['latency_ms_p95']} ms ({r['results']} results, {r['dropped']} dropped; median "
+                  f"{r['queue_ms_median']} ms queued + {r['processing_ms_median']} ms processing)")
         if args.mode in ("soak", "all"):
             r = results["soak"] = bench_live(args, work, fps=args.soak_fps, duration_s=args.duration,
                                              name="soak", domain=domain)
