@@ -171,13 +171,20 @@ class BagReader:
         self.topics = topics
         self.sync_config = sync
         self.warn = warn or _warn_stderr
-        self.stats = ReadStats()
+        self._stats = ReadStats()
         self.topics_found: dict[str, str] = {}
         self.message_count = 0  # messages on the camera topics, for progress
         self.salvaged = False
         self._builder = FrameBuilder(warn=self.warn)
+        self._sync: ApproximateTimeSync | None = None
         if not self.path.exists():
             raise BagError(f"bag not found: {self.path}")
+
+    @property
+    def stats(self) -> ReadStats:
+        """Counts so far (also mid-iteration, e.g. for an interrupted run's summary)."""
+        self._stats.skipped = self._collect_skipped()
+        return self._stats
 
     def __enter__(self) -> BagReader:
         return self
@@ -224,7 +231,7 @@ class BagReader:
                 except StopIteration:
                     return
                 except Exception as exc:  # noqa: BLE001 - damage found while reading
-                    self.stats.error = f"bag {self.path} is damaged after {sum(self.stats.messages.values())} " \
+                    self._stats.error = f"bag {self.path} is damaged after {sum(self._stats.messages.values())} " \
                                        f"messages: {type(exc).__name__}: {exc}"
                     return
                 try:
@@ -265,15 +272,15 @@ class BagReader:
             if result.stop_reason:
                 reasons.append(f"{f.name}: {result.stop_reason}")
                 break  # later split files cannot be put in order after a hole
-        self.stats.error = (f"bag {self.path} is damaged ({why}; {'; '.join(reasons) or 'no index'}): "
-                            f"read {sum(self.stats.messages.values())} messages before the damage")
+        self._stats.error = (f"bag {self.path} is damaged ({why}; {'; '.join(reasons) or 'no index'}): "
+                            f"read {sum(self._stats.messages.values())} messages before the damage")
 
     # -- frames ----------------------------------------------------------------------------------
 
     def frames(self) -> Iterator[BagFrame]:
         """Yield every usable paired frame in stamp order."""
         topics = self.topics
-        sync = ApproximateTimeSync.from_config(self.sync_config, 2, names=("color", "depth"))
+        sync = self._sync = ApproximateTimeSync.from_config(self.sync_config, 2, names=("color", "depth"))
         intrinsics: CameraIntrinsics | None = None
         truth: OrderedDict[int, GroundTruthFrame] = OrderedDict()
         waiting: list[tuple[Any, Any]] = []  # pairs that arrived before any camera_info
@@ -283,12 +290,12 @@ class BagReader:
             frame = builder.build(cmsg, dmsg, intrinsics, color_topic=topics.color, depth_topic=topics.depth,
                                   ground_truth=truth.get(stamp_ns(cmsg)))
             if frame is not None:
-                self.stats.frames += 1
+                self._stats.frames += 1
                 yield frame
 
         def make(pairs: list) -> Iterator[BagFrame]:
             for (_, cmsg), (_, dmsg) in pairs:
-                self.stats.paired += 1
+                self._stats.paired += 1
                 if intrinsics is None:
                     # camera_info may be recorded just after the first images: keep a few pairs for it.
                     if len(waiting) >= self.sync_config.queue_size:
@@ -306,7 +313,7 @@ class BagReader:
             first = next(source, None)
         stream = _chain(first, source)
         for topic, _t, msg in stream:
-            self.stats.messages[topic] += 1
+            self._stats.messages[topic] += 1
             if topic == topics.camera_info:
                 try:
                     k = intrinsics_from_info(msg)
@@ -332,14 +339,18 @@ class BagReader:
                 yield from make(sync.push(1, _msg_stamp(msg, _t), msg))
         yield from make(sync.flush())
         if self.salvaged and not self.topics_found.get(topics.color):
-            raise BagError(f"{self.stats.error or 'bag is damaged'}; no camera topics could be read")
-        for (name, reason), n in sync.stats.dropped.items():
-            self.stats.skipped[f"{name} without a {'depth' if name == 'color' else 'color'} partner ({reason})"] += n
-        for reason, n in builder.skipped.items():
-            self.stats.skipped[reason] += n
+            raise BagError(f"{self._stats.error or 'bag is damaged'}; no camera topics could be read")
         if waiting:
-            self.stats.skipped["no camera_info in the bag"] += len(waiting)
+            builder.skipped["no camera_info in the bag"] += len(waiting)
             builder.warn(f"no camera_info on {topics.camera_info}: {len(waiting)} frames could not be measured")
+
+    def _collect_skipped(self) -> Counter:
+        out: Counter = Counter()
+        if self._sync is not None:
+            for (name, reason), n in self._sync.stats.dropped.items():
+                out[f"{name} without a {'depth' if name == 'color' else 'color'} partner ({reason})"] += n
+        out.update(self._builder.skipped)
+        return out
 
 
 class _OpenFailed(Exception):
