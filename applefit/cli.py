@@ -26,27 +26,44 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="applefit", description="Measure apples from RGB-D for a harvesting robot.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, (module, help_text) in COMMANDS.items():
+def add_subcommands(parser: argparse.ArgumentParser, table: dict[str, tuple[str, str]], *, dest: str,
+                    metavar: str) -> None:
+    """Add one subparser per ``table`` entry; each entry's module fills in its own arguments.
+
+    The chosen module's name lands in ``args._<dest>_module`` (one key per level, so nested
+    tables do not overwrite each other); a module whose import fails (an optional extra is
+    missing) is reported when it is used, not when the parser is built.
+    """
+    sub = parser.add_subparsers(dest=dest, metavar=metavar, required=True)
+    for name, (module, help_text) in table.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        p.set_defaults(_module=module)
+        p.set_defaults(**{f"_{dest}_module": module, f"_{dest}_import_error": None})
         try:
             importlib.import_module(module).add_arguments(p)
-        except ImportError as exc:  # an optional extra is missing: say so when it is used
-            p.set_defaults(_import_error=exc)
+        except ImportError as exc:
+            p.set_defaults(**{f"_{dest}_import_error": exc})
+
+
+def run_subcommand(args: argparse.Namespace, dest: str) -> int:
+    """Run the module chosen at level ``dest`` by :func:`add_subcommands` (exit code 2 if it failed to import)."""
+    error = getattr(args, f"_{dest}_import_error")
+    if error is not None:
+        print(f"applefit {getattr(args, dest)}: unavailable ({error})", file=sys.stderr)
+        return 2
+    return int(importlib.import_module(getattr(args, f"_{dest}_module")).run(args) or 0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="applefit", description="Measure apples from RGB-D for a harvesting robot.")
+    add_subcommands(parser, COMMANDS, dest="command", metavar="COMMAND")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "_import_error", None) is not None:
-        print(f"applefit {args.command}: unavailable ({args._import_error})", file=sys.stderr)
-        return 2
     try:
-        return int(importlib.import_module(args._module).run(args) or 0)
+        return run_subcommand(args, "command")
     except AppleFitError as exc:
         print(f"applefit {args.command}: error: {exc}", file=sys.stderr)
         return 1

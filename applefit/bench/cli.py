@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import importlib
+
+from applefit.cli import add_subcommands, run_subcommand
 
 #: name -> (module, one-line help)
 BENCHES: dict[str, tuple[str, str]] = {
@@ -11,22 +12,13 @@ BENCHES: dict[str, tuple[str, str]] = {
     "accuracy": ("applefit.bench.accuracy", "diameter and axis errors of every method on synthetic apples"),
     "detect": ("applefit.bench.detect", "detection models: accuracy and inference time"),
     "ros": ("applefit.bench.ros", "ROS node latency and throughput"),
+    "synth": ("applefit.synth.bench", "synthetic frame rendering time and scene statistics"),
 }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="bench", metavar="BENCH", required=True)
-    for name, (module, help_text) in BENCHES.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        p.set_defaults(_bench_module=module)
-        try:
-            importlib.import_module(module).add_arguments(p)
-        except ImportError as exc:  # not written yet or an extra is missing: say so when used
-            p.set_defaults(_bench_import_error=exc)
+    add_subcommands(parser, BENCHES, dest="bench", metavar="BENCH")
 
 
 def run(args: argparse.Namespace) -> int:
-    if getattr(args, "_bench_import_error", None) is not None:
-        print(f"applefit bench {args.bench}: unavailable ({args._bench_import_error})")
-        return 2
-    return int(importlib.import_module(args._bench_module).run(args) or 0)
+    return run_subcommand(args, "bench")
