@@ -123,6 +123,10 @@ def _open_session(path: Path, *, threads: int, providers: list[str] | None) -> A
     if threads:
         opts.intra_op_num_threads = int(threads)
     opts.log_severity_level = 3  # errors only; ORT warns about unused initialisers of ultralytics graphs
+    # No busy-waiting of idle worker threads: the pipeline alternates two sessions on a few shared
+    # cores, and one session's spinning threads would steal them from the other (measured with
+    # `applefit bench detect` on 2 cores: full detection 83 -> 61 ms per frame).
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), sess_options=opts, providers=providers or ["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own pybind types (InvalidProtobuf, Fail, ...)
