@@ -26,6 +26,7 @@ import numpy as np
 
 from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, DetectConfig, Pipeline, YoloModel
 from applefit.detect.match import match_pose_to_masks
+from applefit.detect.preprocess import to_input_tensor
 
 #: Seeds of the benchmark frames (held out: training uses 0-99999, validation 100000+, test 200000+).
 BENCH_SEED = 400_000
@@ -95,8 +96,6 @@ def run(args: argparse.Namespace) -> int:
                 m = probe if size is None else YoloModel(path, task=task, imgsz=size, threads=args.threads)
                 rgb = frames[0].rgb
                 lb = m.letterbox(rgb.shape[:2])
-                from applefit.detect.preprocess import to_input_tensor
-
                 x = to_input_tensor(rgb, lb)
                 feed = {m.session.get_inputs()[0].name: x.astype(m.info.input_dtype)}
                 net = _median_ms(lambda: m.session.run(None, feed), args.repeat)
@@ -113,9 +112,9 @@ def run(args: argparse.Namespace) -> int:
     pose = YoloModel(pose_paths[0], task="pose", threads=args.threads)
     pipe = Pipeline(seg, pose, config=cfg)
 
-    crowded, n_crowded = _crowded_frame(seg)
+    crowded, _ = _crowded_frame(seg)
     print(f"\npost-processing alone (decode both models + matching), {seg.info.imgsz[1]} px models:")
-    for label, frame in (("typical frame", frames[0]), (f"crowded frame", crowded)):
+    for label, frame in (("typical frame", frames[0]), ("crowded frame", crowded)):
         rs, lbs = seg.raw(frame.rgb)
         rp, lbp = pose.raw(frame.rgb)
 
@@ -132,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         out["postprocess"][label] = dict(apples=n, ms=ms)
 
     print("\nfull detection per 640x480 frame (Pipeline.detect: preprocessing, both networks, decoding, matching):")
-    i = iter(range(10**9))
+    i = iter(range(10**9))  # cycle through the frames
     det_ms = _median_ms(lambda: pipe.detect(frames[next(i) % len(frames)].rgb), args.repeat)
     print(f"  {det_ms:.1f} ms  (target <= 150 ms)")
     j = iter(range(10**9))
