@@ -63,3 +63,4 @@ detect:
   match_min_iou: 0.3           # pose box must overlap the mask box at least this much to be matched
   match_near_px: 3             # a keypoint counts as on the mask within this many pixels
   threads: 0                   # onnxruntime threads per model (0 = all cores)
+  mask_edge_sigma_px: 3.0      # outline error of model masks, px (replaces geometry.mask_edge_sigma_px for them)

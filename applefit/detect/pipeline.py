@@ -50,6 +50,12 @@ class DetectConfig:
     match_near_px: int = 3
     # onnxruntime intra-op threads per model (0 = onnxruntime's default: all cores).
     threads: int = 0
+    # 1-sigma error of a model mask's outline in image pixels; replaces geometry.mask_edge_sigma_px
+    # (0.5, right for exact masks) for masks from the segmentation model, whose prototypes have a
+    # stride of 4 model pixels (about 6 image pixels at 416 px input on 640x480). Measured with the
+    # demo bag (`applefit run --config`, 60 frames, seed 2026): recommended diameter MAE 6.0 mm at
+    # 0.5 px, 5.1 at 2 px, 4.5 at 3 px, 4.1 at 4 px; 3 px is half a prototype cell, not a fit to one bag.
+    mask_edge_sigma_px: float = 3.0
 
     def __post_init__(self) -> None:
         if self.channels not in CHANNEL_ORDERS:
@@ -116,7 +122,7 @@ class Pipeline:
             except TypeError as exc:
                 raise ConfigError(f"unknown detect parameter: {exc}") from None
         base = Path(path).resolve().parent if path is not None else Path.cwd()
-        geometry = _geometry_options(path)
+        geometry = _geometry_options(path, mask_edge_sigma_px=cfg.mask_edge_sigma_px)
         seg = YoloModel(_model_path(cfg.seg_model, BUNDLED_SEG, base), task="segment", imgsz=cfg.imgsz or None,
                         threads=cfg.threads)
         pose = None
@@ -188,13 +194,13 @@ def _model_path(value: str, default: Path, base: Path) -> Path:
     return p if p.is_absolute() else base / p
 
 
-def _geometry_options(path: str | Path | None) -> dict[str, Any]:
-    """The ``geometry:`` section of the YAML file as estimate_apples options (none: its defaults)."""
-    if path is None:
-        return {}
+def _geometry_options(path: str | Path | None, *, mask_edge_sigma_px: float) -> dict[str, Any]:
+    """The ``geometry:`` section of the YAML file (defaults if none) as estimate_apples options,
+    with the outline uncertainty of model masks."""
     from applefit.geometry.config import GeometryConfig
 
-    return {"config": load_section(GeometryConfig, "geometry", path)}
+    geometry = load_section(GeometryConfig, "geometry", path)
+    return {"config": dataclasses.replace(geometry, mask_edge_sigma_px=float(mask_edge_sigma_px))}
 
 
 __all__ = ["BUNDLED_POSE", "BUNDLED_SEG", "DetectConfig", "Pipeline", "PipelineResult"]
