@@ -87,6 +87,12 @@ def test_keypoint_hidden_when_facing_away():
     assert kp[1, 2] == 1.0 and kp[2, 2] == 1.0  # base points at 45 deg towards the camera
 
 
+def test_stem_up_apple_seen_from_the_side_shows_stem_and_base():
+    # The thesis's green-arrow case: all three keypoints on the limb, nothing in front.
+    f = render_scene(make_scene(np.array([0.0, 0.0, 0.8]), 0.04, [0.0, -1.0, 0.0]), seed=0)
+    np.testing.assert_array_equal(f.apples[0].keypoints[:, 2], [1.0, 1.0, 1.0])
+
+
 def test_ellipsoid_caliper_radius_and_surface_keypoints():
     c = np.array([0.0, 0.0, 0.9])
     semi = np.array([[0.04, 0.037, 0.033]])
@@ -97,8 +103,13 @@ def test_ellipsoid_caliper_radius_and_surface_keypoints():
     # The stem keypoint is the surface point along the axis: C + c_axis * a.
     np.testing.assert_allclose(a.keypoints_3d[0], c + 0.033 * axis, atol=1e-12)
     assert a.keypoints[0, 2] == 1.0
-    # Straight up, the top of the apple is just over the horizon seen from the camera: hidden.
+    # Straight up, the top of the apple is just over the limb seen from the camera: an annotator
+    # marks it there, so it counts as visible (within KEYPOINT_GRAZING_DEG) ...
     f = render_scene(make_scene(c, 0.04, [0.0, -1.0, 0.0], shapes="ellipsoid", semi_m=semi), seed=0, sensor=QUIET)
+    assert f.apples[0].keypoints[0, 2] == 1.0
+    # ... but tilted 40 degrees away from the camera it is well behind the limb: hidden.
+    away = np.array([0.0, -np.cos(np.radians(40)), np.sin(np.radians(40))])
+    f = render_scene(make_scene(c, 0.04, away, shapes="ellipsoid", semi_m=semi), seed=0, sensor=QUIET)
     assert f.apples[0].keypoints[0, 2] == 0.0
 
 

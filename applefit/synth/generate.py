@@ -181,6 +181,10 @@ def random_lighting(rng: np.random.Generator, up: np.ndarray, toward_camera: np.
 
 # --------------------------------------------------------------------------- frames
 
+#: How far behind its apple's limb (degrees of surface normal) a keypoint still counts as visible.
+KEYPOINT_GRAZING_DEG = 20.0
+
+
 def _keypoints(scene: Scene, idx: np.ndarray, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3, 3) [u, v, visible] and (n, 3, 3) surface points of apples ``idx`` (stem, base_left, base_right)."""
     ap = scene.apples
@@ -202,9 +206,16 @@ def _keypoints(scene: Scene, idx: np.ndarray, k: CameraIntrinsics) -> tuple[np.n
         arr[swap, 1], arr[swap, 2] = arr[swap, 2].copy(), arr[swap, 1].copy()
     in_img = (pts[..., 2] > NEAR_M) & (uv[..., 0] >= -0.5) & (uv[..., 0] < k.width - 0.5) & \
              (uv[..., 1] >= -0.5) & (uv[..., 1] < k.height - 0.5)
-    facing = np.einsum("nij,nij->ni", nrm, pts) < 0
+    # For a stem-up apple seen from the side all three keypoints lie on the limb, where an
+    # annotator marks them (the thesis labels both stem and base as seen there). So a keypoint
+    # counts as facing the camera up to KEYPOINT_GRAZING_DEG behind the limb, and its own apple
+    # does not hide it; anything else in front still does.
+    view = pts / np.linalg.norm(pts, axis=-1, keepdims=True)
+    facing = np.einsum("nij,nij->ni", nrm, view) < np.sin(np.radians(KEYPOINT_GRAZING_DEG))
     skip = np.stack([np.asarray(idx), np.full(n, -2), np.full(n, -2)], axis=1)  # own stalk hides no stem
-    front = first_hit_depth(scene, pts.reshape(-1, 3), skip_stem_of=skip.reshape(-1)).reshape(n, 3)
+    own = np.repeat(np.asarray(idx), 3)
+    front = first_hit_depth(scene, pts.reshape(-1, 3), skip_stem_of=skip.reshape(-1),
+                            skip_apple_of=own).reshape(n, 3)
     # Visible: nothing in front of the point by more than 1.5 mm (mesh/float tolerance).
     unoccluded = front >= pts[..., 2] - 1.5e-3
     vis = (in_img & facing & unoccluded).astype(float)

@@ -258,18 +258,23 @@ def surface_point(apples: Apples, i: int, direction: np.ndarray) -> tuple[np.nda
     return c + q @ rot.T, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
 
 
-def first_hit_depth(scene: Scene, points: np.ndarray, *, skip_stem_of: np.ndarray | None = None) -> np.ndarray:
+def first_hit_depth(scene: Scene, points: np.ndarray, *, skip_stem_of: np.ndarray | None = None,
+                    skip_apple_of: np.ndarray | None = None) -> np.ndarray:
     """Depth of the nearest surface on the ray through each point (k, 3) (camera frame).
 
     ``skip_stem_of[j]`` = apple index whose own stem capsule is ignored for ray j
-    (a stem keypoint is not hidden by its own stem).
+    (a stem keypoint is not hidden by its own stem); ``skip_apple_of[j]`` likewise for the
+    apple itself (a keypoint just behind its apple's limb is not hidden by that apple).
     """
     dx, dy = points[:, 0] / points[:, 2], points[:, 1] / points[:, 2]
     k = len(points)
     best = np.full(k, np.inf)
     ap = scene.apples
     for i in range(len(ap)):
-        best = np.minimum(best, apple_hit(ap, i, dx, dy)[0])
+        t = apple_hit(ap, i, dx, dy)[0]
+        if skip_apple_of is not None:
+            t = np.where(skip_apple_of == i, np.inf, t)
+        best = np.minimum(best, t)
     for pl in scene.planes:  # background planes, with the foliage relief as rendered
         best = np.minimum(best, _plane_depth_at(pl, dx, dy))
     lv, cp = scene.leaves, scene.capsules
