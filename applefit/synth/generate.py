@@ -182,7 +182,11 @@ def random_lighting(rng: np.random.Generator, up: np.ndarray, toward_camera: np.
 # --------------------------------------------------------------------------- frames
 
 #: How far behind its apple's limb (degrees of surface normal) a keypoint still counts as visible.
-KEYPOINT_GRAZING_DEG = 20.0
+#: Small on purpose: a point behind the limb projects inside the silhouette, where lifting it onto
+#: the sphere puts it in front instead (an axis error up to twice this angle). Measured with
+#: `applefit bench accuracy` (stem visible, 0.3-1.0 m, median axis error): 8 deg -> 7.7 deg,
+#: 12 -> 12.6, 20 -> 15.7; and 20 would have made both stem and base visible on a quarter of apples.
+KEYPOINT_GRAZING_DEG = 8.0
 
 
 def _keypoints(scene: Scene, idx: np.ndarray, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
