@@ -38,11 +38,12 @@ RESULTS_TOPIC = "/applefit/apples"
 class Progress:
     """A plain-text progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
 
-    def __init__(self, total: int, *, stream: TextIO = sys.stderr, enabled: bool = True) -> None:
+    def __init__(self, total: int, *, stream: TextIO | None = None, enabled: bool = True) -> None:
         self.total = max(0, int(total))
-        self.stream = stream
+        # sys.stderr read now, not at import: it may have been replaced since (pytest capture, notebooks).
+        self.stream = sys.stderr if stream is None else stream
         self.enabled = enabled
-        self.tty = getattr(stream, "isatty", lambda: False)()
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
         self.t0 = time.monotonic()
         self._last_decile = -1
 
