@@ -102,28 +102,29 @@ class FrameBuilder:
         self.skipped[reason] += 1
         self.warn_once(key, text)
 
+    def _decode(self, decoder: Callable[[Any], Any], msg: Any, kind: str, topic: str) -> Any:
+        """``decoder(msg)``, or None after counting and warning (once per topic) why the frame is skipped."""
+        try:
+            return decoder(msg)
+        except UnsupportedEncoding as exc:
+            self.skip(f"unsupported {kind} encoding", f"enc:{topic}", f"{topic}: unsupported {exc}; its frames are skipped")
+        except (InputError, ValueError, AttributeError, TypeError) as exc:
+            self.skip(f"malformed {kind} image", f"bad:{topic}", f"{topic}: malformed image skipped ({exc})")
+        return None
+
     def build(self, color_msg: Any, depth_msg: Any, intrinsics: CameraIntrinsics | None, *,
               color_topic: str = "color", depth_topic: str = "depth",
               ground_truth: GroundTruthFrame | None = None) -> BagFrame | None:
         if intrinsics is None:
             self.skip("no camera_info yet", "noinfo", "no camera_info received yet: waiting for it; frames are skipped")
             return None
-        try:
-            rgb = decode_color(color_msg)
-        except UnsupportedEncoding as exc:
-            self.skip("unsupported color encoding", f"enc:{color_topic}", f"{color_topic}: unsupported {exc}; its frames are skipped")
+        rgb = self._decode(decode_color, color_msg, "color", color_topic)
+        if rgb is None:
             return None
-        except (InputError, ValueError, AttributeError, TypeError) as exc:
-            self.skip("malformed color image", f"bad:{color_topic}", f"{color_topic}: malformed image skipped ({exc})")
+        decoded = self._decode(decode_depth, depth_msg, "depth", depth_topic)
+        if decoded is None:
             return None
-        try:
-            depth, scale = decode_depth(depth_msg)
-        except UnsupportedEncoding as exc:
-            self.skip("unsupported depth encoding", f"enc:{depth_topic}", f"{depth_topic}: unsupported {exc}; its frames are skipped")
-            return None
-        except (InputError, ValueError, AttributeError, TypeError) as exc:
-            self.skip("malformed depth image", f"bad:{depth_topic}", f"{depth_topic}: malformed image skipped ({exc})")
-            return None
+        depth, scale = decoded
         if rgb.shape[:2] != depth.shape[:2]:
             self.skip("color/depth size mismatch", "size",
                       f"color {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} differ: "
