@@ -13,21 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from applefit.camera import CameraIntrinsics
+from applefit.synth.frame import AppleTruth
 
 WALL_Z_M = 1.6
-
-
-@dataclass(slots=True)
-class SphereTruth:
-    """Truth of one apple in one view (the fields of ``applefit.synth.AppleTruth``)."""
-
-    apple_id: int
-    center: np.ndarray
-    radius: float
-    axis: np.ndarray
-    shape: str
-    visible_fraction: float
-    keypoints: np.ndarray
 
 
 @dataclass(slots=True)
@@ -38,7 +26,7 @@ class SphereView:
     depth: np.ndarray
     intrinsics: CameraIntrinsics
     masks: np.ndarray
-    apples: list[SphereTruth] = field(default_factory=list)
+    apples: list[AppleTruth] = field(default_factory=list)
 
 
 @dataclass(slots=True)
@@ -129,7 +117,7 @@ def render_spheres(row: SphereRow, camera_x_m: float, intrinsics: CameraIntrinsi
         n_amodal = int(np.count_nonzero(amodal[j]))
         vis = int(np.count_nonzero(masks[j]))
         c, r, ax = centers[i], float(row.radii[i]), row.axes[i]
-        apples.append(SphereTruth(int(i) + 1, c.copy(), r, ax.copy(), "sphere", vis / n_amodal if n_amodal else 0.0,
+        apples.append(AppleTruth(int(i) + 1, c.copy(), r, ax.copy(), "sphere", vis / n_amodal if n_amodal else 0.0,
                                   _keypoints(c, r, ax, k, zbuf)))
     return SphereView(np.clip(rgb, 0, 255).astype(np.uint8), depth, k, masks, apples)
 

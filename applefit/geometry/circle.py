@@ -122,14 +122,19 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
     if len(outline_px) == 0 or len(points_m) == 0:
         return CircleEstimate()
     axis, alpha = tangent_cone(outline_px, intrinsics, start_px=start_px, edge_px=edge_px)
-    sin_a = math.sin(alpha)
+    return _sphere_in_cone(points_m, axis, math.sin(alpha), intrinsics, radius_px=math.tan(alpha) * intrinsics.fx)
+
+
+def _sphere_in_cone(points_m: np.ndarray, axis: np.ndarray, sin_a: float, intrinsics: CameraIntrinsics, *,
+                    radius_px: float) -> CircleEstimate:
+    """The sphere inscribed in the cone (unit ``axis``, half-angle asin(sin_a)) whose front the depths see."""
     dist = _distance_from_depths(points_m, axis, sin_a)
     if not np.isfinite(dist):
         return CircleEstimate()
     center = dist * axis
     u, v = intrinsics.project(center)
     return CircleEstimate(center=center, radius_m=dist * sin_a, u_px=float(u), v_px=float(v),
-                          radius_px=float(math.tan(alpha) * intrinsics.fx), depth_m=float(center[2]))
+                          radius_px=float(radius_px), depth_m=float(center[2]))
 
 
 def _distance_from_depths(points_m: np.ndarray, axis: np.ndarray, sin_a: float) -> float:
@@ -176,11 +181,4 @@ def caliper_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics: Cam
     cos_off = float(cone_axis[2])
     half += edge_px / k.fx * cos_off * cos_off
     axis = np.asarray(cone_axis, float)
-    sin_a = half / math.sqrt(1.0 + half * half)
-    dist = _distance_from_depths(points_m, axis, sin_a)
-    if not np.isfinite(dist):
-        return CircleEstimate()
-    center = dist * axis
-    uu, vv = intrinsics.project(center)
-    return CircleEstimate(center=center, radius_m=dist * sin_a, u_px=float(uu), v_px=float(vv),
-                          radius_px=half * k.fx, depth_m=float(center[2]))
+    return _sphere_in_cone(points_m, axis, half / math.sqrt(1.0 + half * half), intrinsics, radius_px=half * k.fx)
