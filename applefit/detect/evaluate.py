@@ -101,21 +101,34 @@ def evaluate_frames(model: object, frames: Iterable[object], *, min_visible: flo
 
 # ------------------------------------------------------------------------------ COCO-style AP at 0.5
 
-def oks(pred_kpts: np.ndarray, gt_kpts: np.ndarray, gt_area: np.ndarray, *, sigma: float | None = None) -> np.ndarray:
+def oks(pred_kpts: np.ndarray, gt_kpts: np.ndarray, gt_area: np.ndarray, *, gt_boxes: np.ndarray | None = None,
+        sigma: float | None = None) -> np.ndarray:
     """(P, G) object keypoint similarity; ``gt_kpts`` (G, K, 3) with visibility > 0 for labelled points.
 
     OKS = mean over labelled keypoints of exp(-d^2 / (2 (2 sigma)^2 (0.53 area))), area = box area
-    (ultralytics ``kpt_iou``); ground truth without labelled keypoints gets OKS 0. The default
-    sigma is ultralytics' for non-COCO skeletons, 1 / number of keypoints, so the values equal
-    those of its PoseValidator.
+    (ultralytics ``kpt_iou``). The default sigma is ultralytics' for non-COCO skeletons,
+    1 / number of keypoints, so the values equal those of its PoseValidator. Ground truth
+    without labelled keypoints: with ``gt_boxes`` (G, 4) xyxy, COCO's rule (d = how far each
+    predicted keypoint lies outside the box grown by its own size on every side, averaged over
+    all keypoints), so a detection of such an apple can be matched to it and ignored, as in
+    pycocotools; without boxes, OKS 0 (ultralytics' validator).
     """
     k = gt_kpts.shape[1]
     s = (1.0 / k) if sigma is None else sigma
+    scale = (2 * s) ** 2 * (0.53 * gt_area[None, :, None] + 1e-9) * 2
     d2 = ((pred_kpts[:, None, :, :2] - gt_kpts[None, :, :, :2]) ** 2).sum(-1)  # (P, G, K)
-    e = d2 / ((2 * s) ** 2 * (0.53 * gt_area[None, :, None] + 1e-9) * 2)
     vis = gt_kpts[None, :, :, 2] > 0
     n = vis.sum(-1)
-    return np.where(n > 0, (np.exp(-e) * vis).sum(-1) / np.maximum(n, 1), 0.0)
+    labelled = (np.exp(-d2 / scale) * vis).sum(-1) / np.maximum(n, 1)
+    if gt_boxes is None:
+        return np.where(n > 0, labelled, 0.0)
+    b = np.asarray(gt_boxes, float)
+    wh = b[:, 2:] - b[:, :2]
+    lo, hi = (b[:, :2] - wh)[None, :, None, :], (b[:, 2:] + wh)[None, :, None, :]
+    p = pred_kpts[:, None, :, :2]
+    outside = np.maximum(lo - p, 0) + np.maximum(p - hi, 0)  # (P, G, K, 2)
+    unlabelled = np.exp(-(outside**2).sum(-1) / scale).mean(-1)
+    return np.where(n > 0, labelled, unlabelled)
 
 
 @dataclass(slots=True)
@@ -165,17 +178,22 @@ class AP50:
 
 
 def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object], *, min_visible: float = 0.3,
-                max_det: int = 100) -> dict[str, float]:
+                max_det: int = 100, kpt_conf: float = 0.5) -> dict[str, float]:
     """Box and mask AP50 of ``seg_model``, box and keypoint-OKS AP50 of ``pose_model`` (COCO rules).
 
     Ground truth = the apples of :class:`~applefit.detect.labels.LabelPolicy` (the training
     labels); the others are ignored regions. Keypoint AP ignores apples without a visible keypoint.
-    Also returns recall and precision at conf 0.25 for apples >= ``min_visible`` visible.
+    The ``*_ge<N>`` variants also ignore apples less than ``min_visible`` visible. Also returns
+    recall and precision at conf 0.25 for apples >= ``min_visible`` visible, and for pose
+    detections matched to an apple (box IoU >= 0.5) how well keypoint confidence >= ``kpt_conf``
+    tells visible keypoints from hidden ones, and the pixel error of the visible ones.
     """
     from applefit.detect.labels import keep_instances
 
     box_ap, mask_ap, pbox_ap, kpt_ap = AP50(), AP50(), AP50(), AP50()
+    mask_ap_ge, kpt_ap_ge = AP50(), AP50()
     recall = RecallStats()
+    kpt_vis: list[np.ndarray] = []   # (k, 3) truth visible, predicted visible, pixel error
     n_frames = 0
     for f in frames:
         n_frames += 1
@@ -185,7 +203,9 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
         gt_boxes = mask_boxes(masks)
         seg = seg_model.predict(f.rgb, conf=0.001, max_det=max_det)  # type: ignore[attr-defined]
         box_ap.add(box_iou(seg.boxes, gt_boxes) if len(seg) else np.zeros((0, len(vis))), seg.scores, ~labelled)
-        mask_ap.add(mask_iou(seg.masks, masks) if len(seg) else np.zeros((0, len(vis))), seg.scores, ~labelled)
+        seg_miou = mask_iou(seg.masks, masks) if len(seg) else np.zeros((0, len(vis)))
+        mask_ap.add(seg_miou, seg.scores, ~labelled)
+        mask_ap_ge.add(seg_miou, seg.scores, ~labelled | (vis < min_visible))
         keep = seg.scores > 0.25
         recall.add(Detections(boxes=seg.boxes[keep], scores=seg.scores[keep], classes=seg.classes[keep],
                               masks=seg.masks[keep]), masks, vis, min_visible=min_visible)
@@ -196,10 +216,32 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
         kp[..., 2] = ((kp[..., 2] > 0) & inside).astype(float)
         area = np.prod(gt_boxes[:, 2:] - gt_boxes[:, :2], axis=1)
         pbox_ap.add(box_iou(pose.boxes, gt_boxes) if len(pose) else np.zeros((0, len(vis))), pose.scores, ~labelled)
-        kpt_ap.add(oks(pose.keypoints, kp, area) if len(pose) and len(vis) else np.zeros((len(pose), len(vis))),
-                   pose.scores, ~labelled | (kp[..., 2].sum(-1) == 0))
+        sim = oks(pose.keypoints, kp, area, gt_boxes=gt_boxes) if len(pose) and len(vis) else np.zeros((len(pose), len(vis)))
+        kpt_ap.add(sim, pose.scores, ~labelled | (kp[..., 2].sum(-1) == 0))
+        kpt_ap_ge.add(sim, pose.scores, ~labelled | (kp[..., 2].sum(-1) == 0) | (vis < min_visible))
+        sure = pose.scores > 0.25
+        if sure.any() and labelled.any():
+            gi = np.nonzero(labelled)[0]
+            m = greedy_match(box_iou(gt_boxes[gi], pose.boxes[sure]), 0.5)
+            for g, d in zip(gi[m >= 0], np.nonzero(sure)[0][m[m >= 0]]):
+                err = np.linalg.norm(pose.keypoints[d, :, :2] - kp[g, :, :2], axis=1)
+                kpt_vis.append(np.stack([kp[g, :, 2] > 0, pose.keypoints[d, :, 2] >= kpt_conf, err], axis=1))
     return {"frames": n_frames, "seg_box_ap50": box_ap.value, "seg_mask_ap50": mask_ap.value,
             "pose_box_ap50": pbox_ap.value, "kpt_oks_ap50": kpt_ap.value, "kpt_instances": kpt_ap.n_gt,
             "apples_labelled": mask_ap.n_gt, f"apples_ge_{int(min_visible * 100)}pct_visible": recall.n_truth,
             "box_recall": recall.box_recall, "mask_recall": recall.mask_recall, "precision": recall.precision,
-            "median_mask_iou": float(np.median(recall.mask_ious)) if recall.mask_ious else float("nan")}
+            "median_mask_iou": float(np.median(recall.mask_ious)) if recall.mask_ious else float("nan"),
+            f"seg_mask_ap50_ge{int(min_visible * 100)}": mask_ap_ge.value,
+            f"kpt_oks_ap50_ge{int(min_visible * 100)}": kpt_ap_ge.value, **_keypoint_visibility(kpt_vis, kpt_conf)}
+
+
+def _keypoint_visibility(rows: list[np.ndarray], kpt_conf: float) -> dict[str, float]:
+    """Precision/recall of "confidence >= kpt_conf" as a visibility test, and visible-keypoint error (px)."""
+    if not rows:
+        return {}
+    a = np.concatenate(rows)
+    truth, pred, err = a[:, 0] > 0, a[:, 1] > 0, a[:, 2]
+    return {"kpt_conf": kpt_conf, "kpt_matched_points": int(len(a)), "kpt_visible_points": int(truth.sum()),
+            "kpt_visibility_precision": float((truth & pred).sum() / pred.sum()) if pred.any() else float("nan"),
+            "kpt_visibility_recall": float((truth & pred).sum() / max(truth.sum(), 1)),
+            "kpt_visible_median_error_px": float(np.median(err[truth])) if truth.any() else float("nan")}
