@@ -4,7 +4,7 @@
 Needs the train extra (torch + ultralytics, .venv-train) and the trained .pt weights:
 
     .venv-train/bin/python scripts/make_parity_fixtures.py \
-        --seg runs/train/apple_seg_ft/weights/best.pt --pose runs/train/apple_pose/weights/best.pt
+        --seg runs/train/apple_seg_ft2/weights/best.pt --pose runs/train/apple_pose_ft/weights/best.pt
 
 Renders synthetic frames (seeds 300000+, never used for training), stores each as a JPEG
 (quality 92, to keep the fixtures small; the JPEG-decoded pixels are the reference input),
@@ -32,8 +32,8 @@ SEED0 = 300_000
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seg", type=Path, default=ROOT / "runs/train/apple_seg_ft/weights/best.pt")
-    ap.add_argument("--pose", type=Path, default=ROOT / "runs/train/apple_pose/weights/best.pt")
+    ap.add_argument("--seg", type=Path, default=ROOT / "runs/train/apple_seg_ft2/weights/best.pt")
+    ap.add_argument("--pose", type=Path, default=ROOT / "runs/train/apple_pose_ft/weights/best.pt")
     ap.add_argument("--n", type=int, default=20, help="640x480 frames (default %(default)s)")
     ap.add_argument("--n-hd", type=int, default=2, help="extra 1280x720 frames (default %(default)s)")
     ap.add_argument("--seg-imgsz", type=int, default=416, help="size of the bundled segmentation export")

@@ -1,28 +1,59 @@
 #!/usr/bin/env bash
 # Train the two bundled demo models on the CPU and export them to ONNX (applefit/models/).
-# Needs .venv-train (see applefit/models/MODEL_CARD.md). About 100 minutes on 2 shared cores.
+# Needs .venv-train (see applefit/models/MODEL_CARD.md). About 5 hours on 2 shared cores
+# (steps 5 and 6 ran side by side, 1.75 h together).
 #
 #   1. segmentation from scratch (yolov8n-seg.yaml, 320 px) on set A
 #   2. pose (yolov8n-pose.yaml, 320 px) on set B, initialised from the segmentation model's
 #      backbone, neck and box head (same layers; only the mask/keypoint branch differs)
 #   3. segmentation fine-tuned at 416 px on sets B + C (lower lr, no warm-up): more pixels per
 #      distant apple, and scenes rendered independently of step 1
-#   4. held-out evaluation (ultralytics val + applefit recall on the ONNX export)
+#   4. sets D and E: more scenes for the pose model
+#   5. segmentation fine-tuned again at 480 px on A + B + C, exported at 640 px (distant apples)
+#   6. pose fine-tuned at 416 px on C + D + E (current keypoint-visibility labels)
+#   7. held-out evaluation on set T (ultralytics val + applefit's COCO-style AP and recall, ONNX)
 #
-# Usage: scripts/train_models.sh [SEG_HOURS] [POSE_HOURS] [SEG_FT_HOURS]
+# Usage: scripts/train_models.sh [SEG_HOURS] [POSE_HOURS] [SEG_FT_HOURS] [SEG_FT2_HOURS] [POSE_FT_HOURS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv-train/bin/python}
 SEG_HOURS=${1:-0.58}
 POSE_HOURS=${2:-0.33}
 FT_HOURS=${3:-0.42}
+FT2_HOURS=${4:-1.75}
+POSE_FT_HOURS=${5:-1.65}
 A=datasets/apples
 B=datasets/apples2
 C=datasets/apples3
+D=datasets/apples4
+E=datasets/apples5
+T=datasets/test
 data() { [ -f "$1/segment.yaml" ] || nice -n 5 "$PY" -m applefit train data --root "$@" --jobs 2; }
 data "$A" --train 1200 --val 100 --test 200
 data "$B" --train 1200 --val 100 --seed-offset 2000
 data "$C" --train 600 --val 0 --seed-offset 4000
+data "$D" --train 600 --val 60 --seed-offset 6000
+data "$E" --train 1200 --val 0 --seed-offset 7000
+data "$T" --train 0 --val 0 --test 200
+mkdir -p "$T/segment/images/val" "$T/pose/images/val"  # ultralytics wants a val entry; eval uses split=test
+cat > datasets/seg_abc.yaml <<YAML
+path: $(pwd)/datasets
+train: [apples/segment/images/train, apples2/segment/images/train, apples3/segment/images/train]
+val: apples2/segment/images/val
+names:
+  0: apple
+YAML
+cat > datasets/pose_new.yaml <<YAML
+path: $(pwd)/datasets
+train: [apples3/pose/images/train, apples4/pose/images/train, apples5/pose/images/train]
+val: apples4/pose/images/val
+kpt_shape: [3, 3]
+flip_idx: [0, 2, 1]
+kpt_names:
+  0: [stem, base_left, base_right]
+names:
+  0: apple
+YAML
 cat > datasets/seg_new.yaml <<YAML
 path: $(pwd)/datasets
 train: [apples2/segment/images/train, apples3/segment/images/train]
@@ -32,9 +63,14 @@ names:
 YAML
 nice -n 5 "$PY" -m applefit train fit --task segment --root "$A" --imgsz 320 --hours "$SEG_HOURS"
 nice -n 5 "$PY" -m applefit train fit --task pose --root "$B" --imgsz 320 --hours "$POSE_HOURS" \
-    --init runs/train/apple_seg/weights/best.pt --export-to applefit/models/apple_pose.onnx
+    --init runs/train/apple_seg/weights/best.pt
 nice -n 5 "$PY" -m applefit train fit --task segment --data datasets/seg_new.yaml --imgsz 416 --hours "$FT_HOURS" \
-    --model runs/train/apple_seg/weights/best.pt --name apple_seg_ft --lr0 0.001 --warmup-epochs 0 \
-    --export-to applefit/models/apple_seg.onnx
-"$PY" -m applefit train eval --root "$A" --seg runs/train/apple_seg_ft/weights/best.pt \
-    --pose runs/train/apple_pose/weights/best.pt --seg-imgsz 416 --pose-imgsz 320
+    --model runs/train/apple_seg/weights/best.pt --name apple_seg_ft --lr0 0.001 --warmup-epochs 0
+nice -n 5 "$PY" -m applefit train fit --task segment --data datasets/seg_abc.yaml --imgsz 480 --hours "$FT2_HOURS" \
+    --model runs/train/apple_seg_ft/weights/best.pt --name apple_seg_ft2 --lr0 0.001 --warmup-epochs 0
+nice -n 5 "$PY" -m applefit train fit --task pose --data datasets/pose_new.yaml --imgsz 416 --hours "$POSE_FT_HOURS" \
+    --model runs/train/apple_pose/weights/best.pt --name apple_pose_ft --lr0 0.001 --warmup-epochs 0
+"$PY" -m applefit train export runs/train/apple_seg_ft2/weights/best.pt --imgsz 640 --to applefit/models/apple_seg.onnx
+"$PY" -m applefit train export runs/train/apple_pose_ft/weights/best.pt --imgsz 416 --to applefit/models/apple_pose.onnx
+"$PY" -m applefit train eval --root "$T" --seg runs/train/apple_seg_ft2/weights/best.pt \
+    --pose runs/train/apple_pose_ft/weights/best.pt --seg-imgsz 640 --pose-imgsz 416
