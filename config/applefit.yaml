@@ -59,7 +59,7 @@ detect:
   iou: 0.7                     # NMS IoU threshold (ultralytics default)
   pose_conf: 0.25              # pose score threshold
   max_det: 100
-  kpt_conf: 0.5                # keypoints below this confidence are reported as not visible
+  kpt_conf: 0.3                # keypoints below this confidence are reported as not visible (see MODEL_CARD)
   match_min_iou: 0.3           # pose box must overlap the mask box at least this much to be matched
   match_near_px: 3             # a keypoint counts as on the mask within this many pixels
   threads: 0                   # onnxruntime threads per model (0 = all cores)

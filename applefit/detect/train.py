@@ -91,8 +91,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--seg-onnx", type=Path, default=None, help="default: the bundled model")
     v.add_argument("--pose-onnx", type=Path, default=None, help="default: the bundled model")
     v.add_argument("--skip-ultralytics", action="store_true", help="only the ONNX evaluation")
-    v.add_argument("--seg-imgsz", type=int, default=416)
-    v.add_argument("--pose-imgsz", type=int, default=320)
+    v.add_argument("--seg-imgsz", type=int, default=640)
+    v.add_argument("--pose-imgsz", type=int, default=416)
     v.add_argument("--frames", type=int, default=200, help="test frames for the recall (seeds 200000+)")
     v.add_argument("--json", type=Path, default=Path("runs/eval.json"))
     v.set_defaults(_train_step=_run_eval)
@@ -269,7 +269,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     models on freshly rendered test frames (seeds 200000+)."""
     from applefit.detect.evaluate import evaluate_ap
     from applefit.detect.model import YoloModel
-    from applefit.detect.pipeline import BUNDLED_POSE, BUNDLED_SEG
+    from applefit.detect.pipeline import BUNDLED_POSE, BUNDLED_SEG, DetectConfig
     from applefit.synth import render_frame
 
     out: dict[str, Any] = {}
@@ -293,7 +293,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     seg = YoloModel(args.seg_onnx or BUNDLED_SEG, task="segment")
     pose = YoloModel(args.pose_onnx or BUNDLED_POSE, task="pose")
     frames = (render_frame(SEED_BASE["test"] + i) for i in range(args.frames))
-    out["onnx"] = evaluate_ap(seg, pose, frames, min_visible=0.3)
+    out["onnx"] = evaluate_ap(seg, pose, frames, min_visible=0.3, kpt_conf=DetectConfig().kpt_conf)
     print("onnx", json.dumps(out["onnx"]))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=1))
