@@ -36,8 +36,8 @@ def main() -> int:
     ap.add_argument("--pose", type=Path, default=ROOT / "runs/train/apple_pose_ft/weights/best.pt")
     ap.add_argument("--n", type=int, default=20, help="640x480 frames (default %(default)s)")
     ap.add_argument("--n-hd", type=int, default=2, help="extra 1280x720 frames (default %(default)s)")
-    ap.add_argument("--seg-imgsz", type=int, default=640, help="size of the bundled segmentation export")
-    ap.add_argument("--pose-imgsz", type=int, default=416, help="size of the bundled pose export")
+    ap.add_argument("--seg-imgsz", type=int, default=416, help="size of the bundled segmentation export")
+    ap.add_argument("--pose-imgsz", type=int, default=320, help="size of the bundled pose export")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
 

@@ -9,8 +9,8 @@
 #   3. segmentation fine-tuned at 416 px on sets B + C (lower lr, no warm-up): more pixels per
 #      distant apple, and scenes rendered independently of step 1
 #   4. sets D and E: more scenes for the pose model
-#   5. segmentation fine-tuned again at 480 px on A + B + C, exported at 640 px (distant apples)
-#   6. pose fine-tuned at 416 px on C + D + E (current keypoint-visibility labels)
+#   5. segmentation fine-tuned again at 480 px on A + B + C, exported at 416 px (speed)
+#   6. pose fine-tuned at 416 px on C + D + E (current keypoint-visibility labels), exported at 320 px
 #   7. held-out evaluation on set T (ultralytics val + applefit's COCO-style AP and recall, ONNX)
 #
 # Usage: scripts/train_models.sh [SEG_HOURS] [POSE_HOURS] [SEG_FT_HOURS] [SEG_FT2_HOURS] [POSE_FT_HOURS]
@@ -70,7 +70,7 @@ nice -n 5 "$PY" -m applefit train fit --task segment --data datasets/seg_abc.yam
     --model runs/train/apple_seg_ft/weights/best.pt --name apple_seg_ft2 --lr0 0.001 --warmup-epochs 0
 nice -n 5 "$PY" -m applefit train fit --task pose --data datasets/pose_new.yaml --imgsz 416 --hours "$POSE_FT_HOURS" \
     --model runs/train/apple_pose/weights/best.pt --name apple_pose_ft --lr0 0.001 --warmup-epochs 0
-"$PY" -m applefit train export runs/train/apple_seg_ft2/weights/best.pt --imgsz 640 --to applefit/models/apple_seg.onnx
-"$PY" -m applefit train export runs/train/apple_pose_ft/weights/best.pt --imgsz 416 --to applefit/models/apple_pose.onnx
+"$PY" -m applefit train export runs/train/apple_seg_ft2/weights/best.pt --imgsz 416 --to applefit/models/apple_seg.onnx
+"$PY" -m applefit train export runs/train/apple_pose_ft/weights/best.pt --imgsz 320 --to applefit/models/apple_pose.onnx
 "$PY" -m applefit train eval --root "$T" --seg runs/train/apple_seg_ft2/weights/best.pt \
-    --pose runs/train/apple_pose_ft/weights/best.pt --seg-imgsz 640 --pose-imgsz 416
+    --pose runs/train/apple_pose_ft/weights/best.pt --seg-imgsz 416 --pose-imgsz 320
