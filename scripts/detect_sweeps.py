@@ -6,8 +6,11 @@
 3. the 3D axis from the model's keypoints against ``detect.kpt_conf`` (80 frames, apples 0.3-1.0 m,
    at least 50 % visible, found with mask IoU >= 0.5).
 
-    .venv/bin/python scripts/detect_sweeps.py
+    .venv/bin/python scripts/detect_sweeps.py [--seg SEG.onnx] [--pose POSE.onnx]   (default: the bundled models)
 """
+import argparse
+import os
+
 import numpy as np
 
 from applefit.detect.model import YoloModel
@@ -16,8 +19,12 @@ from applefit.detect.decode import Detections, box_iou
 from applefit.detect.labels import mask_boxes, keep_instances
 from applefit.synth import render_frame
 from applefit.detect.pipeline import BUNDLED_POSE, BUNDLED_SEG
-seg = YoloModel(BUNDLED_SEG, task="segment")
-pose = YoloModel(BUNDLED_POSE, task="pose")
+ap = argparse.ArgumentParser()
+ap.add_argument("--seg", default=str(BUNDLED_SEG))
+ap.add_argument("--pose", default=str(BUNDLED_POSE))
+args = ap.parse_args()
+seg = YoloModel(args.seg, task="segment")
+pose = YoloModel(args.pose, task="pose")
 confs = [0.05, 0.1, 0.15, 0.2, 0.25]
 stats = {c: RecallStats() for c in confs}
 vis_rows = []
@@ -61,7 +68,7 @@ from applefit.detect import Pipeline
 from applefit.detect.evaluate import mask_iou, greedy_match
 frames = [render_frame(200000 + i) for i in range(80)]
 for th in [0.3, 0.4, 0.45, 0.5]:
-    p = Pipeline.from_config(kpt_conf=th)
+    p = Pipeline.from_config(seg_model=os.path.abspath(args.seg), pose_model=os.path.abspath(args.pose), kpt_conf=th)
     errs, n_near, n_axis, status = [], 0, 0, {}
     for f in frames:
         r = p.process(f.rgb, f.depth, f.intrinsics)

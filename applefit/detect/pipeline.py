@@ -45,9 +45,10 @@ class DetectConfig:
     max_det: int = 100
     # A keypoint with a lower confidence is reported as not visible (confidence 0). 0.3, not
     # ultralytics' drawing threshold 0.5: the bundled pose model's confidence hardly separates
-    # visible from hidden keypoints (AUC 0.61), and on 80 held-out frames (apples 0.3-1.0 m, at
-    # least 50 % visible) 0.3 gives an axis to 136 of 148 apples with median error 39 degrees,
-    # 0.5 to 64 with 50 degrees (MODEL_CARD.md). Raise it for a model that learned visibility.
+    # visible from hidden keypoints (AUC 0.59), and on 80 held-out frames (apples 0.3-1.0 m, at
+    # least 50 % visible; scripts/detect_sweeps.py) 0.3 gives an axis to 143 of 150 apples with
+    # median error 41.7 degrees, 0.5 to 64 with 53.2 (MODEL_CARD.md). Raise it for a model that
+    # learned visibility.
     kpt_conf: float = 0.3
     # Pose-to-mask matching: minimum box IoU, keypoint-on-mask tolerance in pixels.
     match_min_iou: float = 0.3
