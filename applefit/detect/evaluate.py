@@ -193,7 +193,7 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
     box_ap, mask_ap, pbox_ap, kpt_ap = AP50(), AP50(), AP50(), AP50()
     mask_ap_ge, kpt_ap_ge = AP50(), AP50()
     recall = RecallStats()
-    kpt_vis: list[np.ndarray] = []   # (k, 3) truth visible, predicted visible, pixel error
+    kpt_vis: list[np.ndarray] = []   # per frame, rows of matched_keypoints
     n_frames = 0
     for f in frames:
         n_frames += 1
@@ -219,13 +219,7 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
         sim = oks(pose.keypoints, kp, area, gt_boxes=gt_boxes) if len(pose) and len(vis) else np.zeros((len(pose), len(vis)))
         kpt_ap.add(sim, pose.scores, ~labelled | (kp[..., 2].sum(-1) == 0))
         kpt_ap_ge.add(sim, pose.scores, ~labelled | (kp[..., 2].sum(-1) == 0) | (vis < min_visible))
-        sure = pose.scores > 0.25
-        if sure.any() and labelled.any():
-            gi = np.nonzero(labelled)[0]
-            m = greedy_match(box_iou(gt_boxes[gi], pose.boxes[sure]), 0.5)
-            for g, d in zip(gi[m >= 0], np.nonzero(sure)[0][m[m >= 0]]):
-                err = np.linalg.norm(pose.keypoints[d, :, :2] - kp[g, :, :2], axis=1)
-                kpt_vis.append(np.stack([kp[g, :, 2] > 0, pose.keypoints[d, :, 2] >= kpt_conf, err], axis=1))
+        kpt_vis.append(matched_keypoints(pose, kp, gt_boxes, labelled))
     return {"frames": n_frames, "seg_box_ap50": box_ap.value, "seg_mask_ap50": mask_ap.value,
             "pose_box_ap50": pbox_ap.value, "kpt_oks_ap50": kpt_ap.value, "kpt_instances": kpt_ap.n_gt,
             "apples_labelled": mask_ap.n_gt, f"apples_ge_{int(min_visible * 100)}pct_visible": recall.n_truth,
@@ -235,12 +229,32 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
             f"kpt_oks_ap50_ge{int(min_visible * 100)}": kpt_ap_ge.value, **_keypoint_visibility(kpt_vis, kpt_conf)}
 
 
+def matched_keypoints(pose: Detections, truth_kpts: np.ndarray, truth_boxes: np.ndarray, labelled: np.ndarray, *,
+                      min_score: float = 0.25) -> np.ndarray:
+    """Keypoints of pose detections (score > ``min_score``) matched to labelled apples by box IoU >= 0.5.
+
+    ``truth_kpts`` (N, K, 3) with visibility > 0 where visible (in the image), ``truth_boxes``
+    (N, 4), ``labelled`` (N,) bool. Returns (M * K, 4) rows: keypoint index, truth visible (0/1),
+    predicted confidence, pixel error.
+    """
+    sure = np.nonzero(pose.scores > min_score)[0]
+    gi = np.nonzero(labelled)[0]
+    k = truth_kpts.shape[1] if truth_kpts.ndim == 3 else 0
+    if not len(sure) or not len(gi) or pose.keypoints is None:
+        return np.zeros((0, 4))
+    m = greedy_match(box_iou(truth_boxes[gi], pose.boxes[sure]), 0.5)
+    g, d = gi[m >= 0], sure[m[m >= 0]]
+    err = np.linalg.norm(pose.keypoints[d, :, :2] - truth_kpts[g, :, :2], axis=2)
+    cols = [np.broadcast_to(np.arange(k), err.shape), truth_kpts[g, :, 2] > 0, pose.keypoints[d, :, 2], err]
+    return np.stack(cols, axis=2).reshape(-1, 4).astype(float)
+
+
 def _keypoint_visibility(rows: list[np.ndarray], kpt_conf: float) -> dict[str, float]:
     """Precision/recall of "confidence >= kpt_conf" as a visibility test, and visible-keypoint error (px)."""
-    if not rows:
+    a = np.concatenate(rows) if rows else np.zeros((0, 4))
+    if not len(a):
         return {}
-    a = np.concatenate(rows)
-    truth, pred, err = a[:, 0] > 0, a[:, 1] > 0, a[:, 2]
+    truth, pred, err = a[:, 1] > 0, a[:, 2] >= kpt_conf, a[:, 3]
     return {"kpt_conf": kpt_conf, "kpt_matched_points": int(len(a)), "kpt_visible_points": int(truth.sum()),
             "kpt_visibility_precision": float((truth & pred).sum() / pred.sum()) if pred.any() else float("nan"),
             "kpt_visibility_recall": float((truth & pred).sum() / max(truth.sum(), 1)),
