@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from applefit.camera import D435_640x480
-from applefit.detect.labels import pose_lines
+from applefit.detect.labels import keep_instances, pose_lines
 from applefit.synth import render_frame
 from applefit.synth.generate import _keypoints, random_scene
 from applefit.synth.render import apple_hit, first_hit_depth
@@ -65,8 +65,6 @@ def relabel_frame(seg_file: Path, pose_file: Path) -> tuple[int, int, bool]:
     owners = [_owner(scene, _polygon_mask(s), rng) for s in seg] if len(seg) == len(old) else [-1]
     if min(owners) < 0 or len(set(owners)) != len(owners):
         frame = render_frame(seed)  # the scene was drawn again, or an instance is ambiguous
-        from applefit.detect.labels import keep_instances
-
         vis = np.array([a.visible_fraction for a in frame.apples], float)
         lines = pose_lines(frame.masks, frame.keypoints, keep_instances(frame.masks, vis))
         full = True
