@@ -81,7 +81,7 @@ def _single_frames(args: argparse.Namespace, out: Path, pipeline) -> None:  # no
         if pipeline is not None:
             result = pipeline.process(frame.rgb, frame.depth, frame.intrinsics, depth_scale=0.001)
             for t, (truth, j) in enumerate(zip(frame.apples, _match_detections(frame, result.masks))):
-                if truth.visible_fraction >= 0.3:
+                if truth.whole_visible_fraction >= 0.3:
                     n_true += 1
                     n_found += j is not None
                 if j is not None:
@@ -89,11 +89,11 @@ def _single_frames(args: argparse.Namespace, out: Path, pipeline) -> None:  # no
                     det_truths.append(truth)
                     model_d[t] = 2000.0 * result.apples[j].radius
         for t, (a, truth) in enumerate(zip(apples, frame.apples)):
-            if truth.visible_fraction < 0.3:
+            if truth.whole_visible_fraction < 0.3:
                 continue  # the thesis' and our targets are for apples at least 30 % visible
             gt_apples.append(a)
             gt_truths.append(truth)
-            print(f"  {i:>5} {truth.apple_id:>3} {np.linalg.norm(truth.center):6.2f} {100 * truth.visible_fraction:5.0f} "
+            print(f"  {i:>5} {truth.apple_id:>3} {np.linalg.norm(truth.center):6.2f} {100 * truth.whole_visible_fraction:5.0f} "
                   f"{2000 * truth.radius:7.1f} {2000 * a.circle_radius:7.1f} {2000 * a.circle_pc_radius:7.1f} "
                   f"{2000 * a.sphere_radius:7.1f} {2000 * a.radius:7.1f} {model_d[t]:7.1f}  {a.status}")
     _print_table("diameter error, ground-truth masks and keypoints (apples >= 30 % visible)",

@@ -20,7 +20,7 @@ from scipy.stats import mannwhitneyu
 
 from applefit.detect import Pipeline
 from applefit.detect.decode import Detections
-from applefit.detect.evaluate import RecallStats, greedy_match, mask_iou, matched_keypoints
+from applefit.detect.evaluate import RecallStats, greedy_match, mask_iou, matched_keypoints, whole_visible
 from applefit.detect.labels import keep_instances, mask_boxes
 from applefit.detect.pipeline import BUNDLED_POSE, BUNDLED_SEG
 from applefit.synth import render_frame
@@ -41,7 +41,7 @@ def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int
         for c, st in stats.items():
             k = det.scores >= c
             st.add(Detections(boxes=det.boxes[k], scores=det.scores[k], classes=det.classes[k], masks=det.masks[k]),
-                   f.masks, vis)
+                   f.masks, whole_visible(f))
         if i < n_pose_frames and pipe.pose_model is not None:
             kp = np.asarray(f.keypoints, float).copy()
             h, w = f.masks.shape[1:]
@@ -79,7 +79,7 @@ def axis_against_kpt_conf(pipe: Pipeline, n_frames: int = 80) -> None:
                 continue
             for g, d in enumerate(greedy_match(mask_iou(f.masks, r.masks), 0.5)):
                 truth = f.apples[g]
-                if d < 0 or not 0.3 <= np.linalg.norm(truth.center) <= 1.0 or truth.visible_fraction < 0.5:
+                if d < 0 or not 0.3 <= np.linalg.norm(truth.center) <= 1.0 or truth.whole_visible_fraction < 0.5:
                     continue
                 n_near += 1
                 est = r.apples[d]

@@ -65,3 +65,27 @@ def test_evaluate_ap_of_a_perfect_model_is_one() -> None:
                 "box_recall", "mask_recall", "kpt_visibility_precision", "kpt_visibility_recall"):
         assert out[key] == pytest.approx(1.0), key
     assert out["kpt_visible_median_error_px"] == pytest.approx(0.0)
+
+
+class _MissesBorderSlivers(_Oracle):
+    """A perfect model except that it misses apples whose visible part is under 30 % of the whole apple."""
+
+    def predict(self, rgb: np.ndarray, **kw: object) -> Detections:
+        det = super().predict(rgb, **kw)
+        keep = np.array([a.whole_visible_fraction >= 0.3 for a in self.frame.apples])
+        return Detections(boxes=det.boxes[keep], scores=det.scores[keep], classes=det.classes[keep],
+                          masks=None if det.masks is None else det.masks[keep],
+                          keypoints=None if det.keypoints is None else det.keypoints[keep])
+
+
+def test_recall_counts_apples_by_the_visible_share_of_the_whole_apple() -> None:
+    frame = render_frame(6)  # two apples are >= 30 % visible inside the image but mostly outside it
+    vis = np.array([a.visible_fraction for a in frame.apples])
+    whole = np.array([a.whole_visible_fraction for a in frame.apples])
+    slivers = int(((vis >= 0.3) & (whole < 0.3)).sum())
+    assert slivers == 2
+    out = evaluate_ap(_MissesBorderSlivers(frame, task="segment"), _Oracle(frame, task="pose"), [frame])
+    assert out["box_recall"] == pytest.approx(1.0)
+    assert out["apples_ge_30pct_visible"] == int((whole >= 0.3).sum())
+    assert out["box_recall_in_image"] == pytest.approx(1 - slivers / int((vis >= 0.3).sum()))
+    assert out["seg_mask_ap50_ge30"] == pytest.approx(1.0)  # the slivers are ignored regions there

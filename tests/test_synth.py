@@ -47,6 +47,21 @@ def test_sphere_depth_and_masks_are_exact():
     assert f.depth_true_m[10, 10] == pytest.approx(2.0, abs=1e-9)
 
 
+def test_apple_cut_by_the_image_border_is_partly_visible():
+    # A sphere centred on the left image edge: about half its silhouette lies outside the image.
+    c, r = np.array([-0.8 * K.cx / K.fx, 0.0, 0.8]), 0.04
+    f = render_scene(make_scene(c, r, background_m=2.0), seed=1, sensor=QUIET)
+    a = f.apples[0]
+    pad = 100  # a canvas that holds the whole silhouette, same pixel grid shifted by pad
+    big = CameraIntrinsics(fx=K.fx, fy=K.fy, cx=K.cx + pad, cy=K.cy + pad, width=K.width + 2 * pad,
+                           height=K.height + 2 * pad)
+    whole_px = _silhouette(c, r, big).sum()
+    assert a.visible_fraction == 1.0  # nothing occludes the part inside the image
+    assert a.in_image_fraction == pytest.approx(f.masks[0].sum() / whole_px, abs=1e-12)
+    assert a.whole_visible_fraction == pytest.approx(f.masks[0].sum() / whole_px, abs=1e-12)
+    assert 0.4 < a.whole_visible_fraction < 0.6
+
+
 def test_occluded_apple_truth_and_keypoints():
     c, r = np.array([0.05, -0.02, 0.6]), 0.035
     axis = np.array([0.3, -1.0, -0.2])

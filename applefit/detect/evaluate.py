@@ -69,7 +69,7 @@ class RecallStats:
 
     def add(self, det: Detections, truth_masks: np.ndarray, visible_fraction: np.ndarray, *,
             min_visible: float = 0.3, iou_threshold: float = 0.5) -> None:
-        """Add one frame: ``truth_masks`` (N, H, W) visible masks, ``visible_fraction`` (N,)."""
+        """Add one frame: ``truth_masks`` (N, H, W) visible masks, ``visible_fraction`` (N,) of each whole apple."""
         truth_masks = np.asarray(truth_masks, bool)
         counted = (np.asarray(visible_fraction) >= min_visible) & truth_masks.any(axis=(1, 2))
         tb = mask_boxes(truth_masks)
@@ -94,9 +94,17 @@ def evaluate_frames(model: object, frames: Iterable[object], *, min_visible: flo
     stats = RecallStats()
     for frame in frames:
         det = model.predict(frame.rgb, channels="rgb", conf=conf, iou=iou)  # type: ignore[attr-defined]
-        vis = np.array([a.visible_fraction for a in frame.apples], float)  # type: ignore[attr-defined]
-        stats.add(det, frame.masks, vis, min_visible=min_visible)  # type: ignore[attr-defined]
+        stats.add(det, frame.masks, whole_visible(frame), min_visible=min_visible)  # type: ignore[attr-defined]
     return stats
+
+
+def whole_visible(frame: object) -> np.ndarray:
+    """(N,) share of each whole apple that is visible, the part outside the image counting as hidden.
+
+    "Apples at least 30 % visible" uses this: an apple cut by the image border with a
+    sliver inside is mostly not visible, though none of that sliver is occluded.
+    """
+    return np.array([a.whole_visible_fraction for a in frame.apples], float)  # type: ignore[attr-defined]
 
 
 # ------------------------------------------------------------------------------ COCO-style AP at 0.5
@@ -183,8 +191,10 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
 
     Ground truth = the apples of :class:`~applefit.detect.labels.LabelPolicy` (the training
     labels); the others are ignored regions. Keypoint AP ignores apples without a visible keypoint.
-    The ``*_ge<N>`` variants also ignore apples less than ``min_visible`` visible. Also returns
-    recall and precision at conf 0.25 for apples >= ``min_visible`` visible, and for pose
+    The ``*_ge<N>`` variants also ignore apples less than ``min_visible`` visible (of the whole
+    apple, :func:`whole_visible`). Also returns recall and precision at conf 0.25 for apples
+    >= ``min_visible`` visible (``box_recall_in_image``: the same with the visible share of the
+    part inside the image, so border-cut slivers count as visible), and for pose
     detections matched to an apple (box IoU >= 0.5) how well keypoint confidence >= ``kpt_conf``
     tells visible keypoints from hidden ones, and the pixel error of the visible ones.
     """
@@ -192,14 +202,15 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
 
     box_ap, mask_ap, pbox_ap, kpt_ap = AP50(), AP50(), AP50(), AP50()
     mask_ap_ge, kpt_ap_ge = AP50(), AP50()
-    recall = RecallStats()
+    recall, recall_in_image = RecallStats(), RecallStats()
     kpt_vis: list[np.ndarray] = []   # per frame, rows of matched_keypoints
     n_frames = 0
     for f in frames:
         n_frames += 1
-        vis = np.array([a.visible_fraction for a in f.apples], float)  # type: ignore[attr-defined]
+        vis_in_image = np.array([a.visible_fraction for a in f.apples], float)  # type: ignore[attr-defined]
+        vis = whole_visible(f)
         masks = np.asarray(f.masks, bool)  # type: ignore[attr-defined]
-        labelled = keep_instances(masks, vis) if len(vis) else np.zeros(0, bool)
+        labelled = keep_instances(masks, vis_in_image) if len(vis) else np.zeros(0, bool)  # the training labels
         gt_boxes = mask_boxes(masks)
         seg = seg_model.predict(f.rgb, conf=0.001, max_det=max_det)  # type: ignore[attr-defined]
         box_ap.add(box_iou(seg.boxes, gt_boxes) if len(seg) else np.zeros((0, len(vis))), seg.scores, ~labelled)
@@ -207,8 +218,10 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
         mask_ap.add(seg_miou, seg.scores, ~labelled)
         mask_ap_ge.add(seg_miou, seg.scores, ~labelled | (vis < min_visible))
         keep = seg.scores > 0.25
-        recall.add(Detections(boxes=seg.boxes[keep], scores=seg.scores[keep], classes=seg.classes[keep],
-                              masks=seg.masks[keep]), masks, vis, min_visible=min_visible)
+        sure = Detections(boxes=seg.boxes[keep], scores=seg.scores[keep], classes=seg.classes[keep],
+                          masks=seg.masks[keep])
+        recall.add(sure, masks, vis, min_visible=min_visible)
+        recall_in_image.add(sure, masks, vis_in_image, min_visible=min_visible)
         pose = pose_model.predict(f.rgb, conf=0.001, max_det=max_det)  # type: ignore[attr-defined]
         kp = np.asarray(f.keypoints, float).copy()  # type: ignore[attr-defined]
         h, w = masks.shape[1:] if masks.ndim == 3 else (0, 0)
@@ -224,6 +237,7 @@ def evaluate_ap(seg_model: object, pose_model: object, frames: Iterable[object],
             "pose_box_ap50": pbox_ap.value, "kpt_oks_ap50": kpt_ap.value, "kpt_instances": kpt_ap.n_gt,
             "apples_labelled": mask_ap.n_gt, f"apples_ge_{int(min_visible * 100)}pct_visible": recall.n_truth,
             "box_recall": recall.box_recall, "mask_recall": recall.mask_recall, "precision": recall.precision,
+            "box_recall_in_image": recall_in_image.box_recall,
             "median_mask_iou": float(np.median(recall.mask_ious)) if recall.mask_ious else float("nan"),
             f"seg_mask_ap50_ge{int(min_visible * 100)}": mask_ap_ge.value,
             f"kpt_oks_ap50_ge{int(min_visible * 100)}": kpt_ap_ge.value, **_keypoint_visibility(kpt_vis, kpt_conf)}

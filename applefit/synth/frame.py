@@ -23,7 +23,8 @@ class AppleTruth:
     ``radius`` is the caliper radius: half the largest diameter perpendicular to
     the axis (equal to the sphere radius for spheres). ``keypoints`` rows are
     stem, base_left, base_right; columns u, v (pixels) and 1.0 visible / 0.0 hidden.
-    ``visible_fraction`` is visible pixels / amodal pixels (inside the image).
+    ``visible_fraction`` is visible pixels / amodal pixels (inside the image); see
+    :attr:`whole_visible_fraction` for the share of the whole apple.
     """
 
     apple_id: int
@@ -41,6 +42,15 @@ class AppleTruth:
     @property
     def diameter(self) -> float:
         return 2.0 * self.radius
+
+    @property
+    def whole_visible_fraction(self) -> float:
+        """Visible pixels / pixels of the whole silhouette: the part outside the image counts as hidden.
+
+        This is the "at least 30 % visible" of the detection and measurement targets: a
+        sliver of an apple at the image border is not a 100 %-visible apple.
+        """
+        return self.visible_fraction * self.in_image_fraction
 
     def to_dict(self) -> dict[str, Any]:
         return {
