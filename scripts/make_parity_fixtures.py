@@ -32,7 +32,7 @@ SEED0 = 300_000
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seg", type=Path, default=ROOT / "runs/train/apple_seg_ft2/weights/best.pt")
+    ap.add_argument("--seg", type=Path, default=ROOT / "runs/train/apple_seg_ft3/weights/best.pt")
     ap.add_argument("--pose", type=Path, default=ROOT / "runs/train/apple_pose_ft/weights/best.pt")
     ap.add_argument("--n", type=int, default=20, help="640x480 frames (default %(default)s)")
     ap.add_argument("--n-hd", type=int, default=2, help="extra 1280x720 frames (default %(default)s)")

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Train the two bundled demo models on the CPU and export them to ONNX (applefit/models/).
-# Needs .venv-train (see applefit/models/MODEL_CARD.md). About 5 hours on 2 shared cores
+# Needs .venv-train (see applefit/models/MODEL_CARD.md). About 7 hours on 2 shared cores
 # (steps 5 and 6 ran side by side, 1.75 h together).
 #
 #   1. segmentation from scratch (yolov8n-seg.yaml, 320 px) on set A
@@ -9,11 +9,12 @@
 #   3. segmentation fine-tuned at 416 px on sets B + C (lower lr, no warm-up): more pixels per
 #      distant apple, and scenes rendered independently of step 1
 #   4. sets D and E: more scenes for the pose model
-#   5. segmentation fine-tuned again at 480 px on A + B + C, exported at 416 px (speed)
+#   5. segmentation fine-tuned again at 480 px on A + B + C
 #   6. pose fine-tuned at 416 px on C + D + E (current keypoint-visibility labels), exported at 320 px
-#   7. held-out evaluation on set T (ultralytics val + applefit's COCO-style AP and recall, ONNX)
+#   7. segmentation fine-tuned a third time at 416 px (the export size) on A-E, exported at 416 px (speed)
+#   8. held-out evaluation on set T (ultralytics val + applefit's COCO-style AP and recall, ONNX)
 #
-# Usage: scripts/train_models.sh [SEG_HOURS] [POSE_HOURS] [SEG_FT_HOURS] [SEG_FT2_HOURS] [POSE_FT_HOURS]
+# Usage: scripts/train_models.sh [SEG_HOURS] [POSE_HOURS] [SEG_FT_HOURS] [SEG_FT2_HOURS] [POSE_FT_HOURS] [SEG_FT3_HOURS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv-train/bin/python}
@@ -22,6 +23,7 @@ POSE_HOURS=${2:-0.33}
 FT_HOURS=${3:-0.42}
 FT2_HOURS=${4:-1.75}
 POSE_FT_HOURS=${5:-1.65}
+FT3_HOURS=${6:-2.0}
 A=datasets/apples
 B=datasets/apples2
 C=datasets/apples3
@@ -54,6 +56,14 @@ kpt_names:
 names:
   0: apple
 YAML
+cat > datasets/seg_abcde.yaml <<YAML
+path: $(pwd)/datasets
+train: [apples/segment/images/train, apples2/segment/images/train, apples3/segment/images/train,
+        apples4/segment/images/train, apples5/segment/images/train]
+val: apples4/segment/images/val
+names:
+  0: apple
+YAML
 cat > datasets/seg_new.yaml <<YAML
 path: $(pwd)/datasets
 train: [apples2/segment/images/train, apples3/segment/images/train]
@@ -70,7 +80,9 @@ nice -n 5 "$PY" -m applefit train fit --task segment --data datasets/seg_abc.yam
     --model runs/train/apple_seg_ft/weights/best.pt --name apple_seg_ft2 --lr0 0.001 --warmup-epochs 0
 nice -n 5 "$PY" -m applefit train fit --task pose --data datasets/pose_new.yaml --imgsz 416 --hours "$POSE_FT_HOURS" \
     --model runs/train/apple_pose/weights/best.pt --name apple_pose_ft --lr0 0.001 --warmup-epochs 0
-"$PY" -m applefit train export runs/train/apple_seg_ft2/weights/best.pt --imgsz 416 --to applefit/models/apple_seg.onnx
+nice -n 5 "$PY" -m applefit train fit --task segment --data datasets/seg_abcde.yaml --imgsz 416 --hours "$FT3_HOURS" \
+    --model runs/train/apple_seg_ft2/weights/best.pt --name apple_seg_ft3 --lr0 0.0007 --warmup-epochs 0
+"$PY" -m applefit train export runs/train/apple_seg_ft3/weights/best.pt --imgsz 416 --to applefit/models/apple_seg.onnx
 "$PY" -m applefit train export runs/train/apple_pose_ft/weights/best.pt --imgsz 320 --to applefit/models/apple_pose.onnx
-"$PY" -m applefit train eval --root "$T" --seg runs/train/apple_seg_ft2/weights/best.pt \
+"$PY" -m applefit train eval --root "$T" --seg runs/train/apple_seg_ft3/weights/best.pt \
     --pose runs/train/apple_pose_ft/weights/best.pt --seg-imgsz 416 --pose-imgsz 320

@@ -85,9 +85,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.set_defaults(_train_step=_run_fit)
 
     v = sub.add_parser("eval", help="held-out metrics: ultralytics val (mAP50) + applefit recall (ONNX)")
-    v.add_argument("--root", type=Path, default=Path("datasets/apples"), help="dataset with a test split")
-    v.add_argument("--seg", type=Path, default=Path("runs/train/apple_seg/weights/best.pt"))
-    v.add_argument("--pose", type=Path, default=Path("runs/train/apple_pose/weights/best.pt"))
+    v.add_argument("--root", type=Path, default=Path("datasets/test"), help="dataset with a test split (default %(default)s)")
+    v.add_argument("--seg", type=Path, default=Path("runs/train/apple_seg_ft3/weights/best.pt"),
+                   help="segmentation weights for ultralytics val (default: the shipped model's, %(default)s)")
+    v.add_argument("--pose", type=Path, default=Path("runs/train/apple_pose_ft/weights/best.pt"),
+                   help="pose weights for ultralytics val (default: the shipped model's, %(default)s)")
     v.add_argument("--seg-onnx", type=Path, default=None, help="default: the bundled model")
     v.add_argument("--pose-onnx", type=Path, default=None, help="default: the bundled model")
     v.add_argument("--skip-ultralytics", action="store_true", help="only the ONNX evaluation")
