@@ -63,6 +63,7 @@ detect:
   seg_model: ""                # ONNX file ("" = bundled applefit/models/apple_seg.onnx); relative to this file
   pose_model: ""               # ONNX file ("" = bundled applefit/models/apple_pose.onnx)
   use_pose: true               # run the keypoint model (stem axis); false = masks only
+  parallel_models: true        # pose model in a second thread while segmentation runs (false: one after the other)
   imgsz: 0                     # input size of dynamic-shape exports (0 = from the model); fixed exports ignore it
   letterbox: auto              # dynamic exports: auto = smallest stride-aligned rectangle (ultralytics predict), or square
   channels: rgb                # channel order of the images: rgb (RealSense rgb8) or bgr (OpenCV)

@@ -151,6 +151,12 @@ def _init_worker(counter: Any, cv_threads: int) -> None:
     cv2.setNumThreads(cv_threads)
 
 
+def _init_dask_worker() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
 # -- the batch -------------------------------------------------------------------------------------------
 
 def is_complete(out: Path) -> bool:
@@ -268,6 +274,9 @@ def _run_dask(jobs: list[tuple[int, str, str]], options: BatchOptions, address: 
         raise AppleFitError("--dask needs dask.distributed: pip install 'applefit[batch]'") from exc
     with Client(address) as client:  # type: ignore[no-untyped-call]  # distributed is not annotated
         n_workers = len(client.scheduler_info().get("workers", {}))
+        # Dask's convention is one thread per library in a worker (its nanny sets OMP_NUM_THREADS=1):
+        # OpenCV's own pool would oversubscribe the cores shared with the other workers.
+        client.run(_init_dask_worker)
         futures = {client.submit(process_bag, bag, out, options, pure=False): i for i, bag, out in jobs}
         try:
             for fut in as_completed(futures):  # type: ignore[no-untyped-call]  # distributed is not annotated

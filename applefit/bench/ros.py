@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--latency-fps", type=float, default=15.0, help="input rate of the latency run")
     parser.add_argument("--duration", type=float, default=30.0, help="soak duration, s (300 for the 5-minute check)")
     parser.add_argument("--soak-fps", type=float, default=30.0)
+    parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="an apple_estimator parameter for the latency and soak runs (repeatable), "
+                             "e.g. measure_process:=false")
     parser.add_argument("--qos", choices=("reliable", "best_effort"), default="reliable",
                         help="estimator subscription reliability (the player publishes reliable)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: from the pid, 1..100)")
@@ -103,6 +106,16 @@ def _node(module: str, params: dict[str, Any], env: dict[str, str], log: Path) -
         return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT)
 
 
+def _params(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition(":=")
+        if not sep or not name:
+            raise AppleFitError(f"--param wants NAME:=VALUE, got {item!r}")
+        out[name] = value
+    return out
+
+
 def _stop(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
@@ -131,7 +144,7 @@ def bench_live(args: argparse.Namespace, work: Path, *, fps: float, duration_s: 
     lat_csv.unlink(missing_ok=True)
     logs = {n: work / f"{name}_{n}.log" for n in ("est", "rx", "play")}
     est = _node("applefit_ros.apple_estimator", {"masks": args.masks, "stats_period_s": 5.0,
-                                          "qos_reliability": args.qos}, env, logs["est"])
+                                          "qos_reliability": args.qos, **_params(args.param)}, env, logs["est"])
     rx = _node("applefit_ros.apple_receiver", {"csv_path": work / f"{name}_apples.csv", "latency_csv": lat_csv}, env,
                logs["rx"])
     play = _node("applefit_ros.bag_player", {"bag": bag, "restamp": True, "loop": True, "wait_for_subscribers": 1,

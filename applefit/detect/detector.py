@@ -8,6 +8,7 @@ segmented apple: mask, box, score, keypoints). It measures nothing: the geometry
 from __future__ import annotations
 
 import dataclasses
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,10 @@ class DetectConfig:
     pose_model: str = ""
     # Run the pose model (keypoints for the stem axis); false = masks only.
     use_pose: bool = True
+    # Run the pose model in a second thread while the segmentation model runs (onnxruntime releases
+    # the GIL): with a free core a frame costs the slower model, not both. False where every core
+    # already has work, e.g. one process per core (applefit run --workers).
+    parallel_models: bool = True
     # Input size for models exported with dynamic=True (0 = the size in the model's metadata);
     # fixed-size exports always run at their own size.
     imgsz: int = 0
@@ -117,6 +122,7 @@ class Detector:
         self.seg_model = seg_model
         self.pose_model = pose_model
         self.config = config if config is not None else DetectConfig()
+        self._pose_thread: ThreadPoolExecutor | None = None
 
     @classmethod
     def from_config(cls, path: str | Path | None = None, **overrides: Any) -> Detector:
@@ -141,14 +147,21 @@ class Detector:
         c = self.config
         check_image(rgb, name="rgb")
         rect = c.letterbox == "auto"  # the config decides, also for models built outside from_config
+        pose_model = self.pose_model
+        pending: Future[Detections] | None = None
+        if pose_model is not None and c.parallel_models:
+            if self._pose_thread is None:
+                self._pose_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="applefit-pose")
+            pending = self._pose_thread.submit(pose_model.predict, rgb, channels=c.channels, conf=c.pose_conf,
+                                               iou=c.iou, max_det=c.max_det, rect=rect)
         seg = self.seg_model.predict(rgb, channels=c.channels, conf=c.conf, iou=c.iou, max_det=c.max_det, rect=rect)
         assert seg.masks is not None  # a segment model always decodes masks
         n = len(seg)
         pose = None
         index = np.full(n, -1, dtype=np.int64)
-        if self.pose_model is not None:
-            pose = self.pose_model.predict(rgb, channels=c.channels, conf=c.pose_conf, iou=c.iou, max_det=c.max_det,
-                                           rect=rect)
+        if pose_model is not None:
+            pose = pending.result() if pending is not None else pose_model.predict(
+                rgb, channels=c.channels, conf=c.pose_conf, iou=c.iou, max_det=c.max_det, rect=rect)
             assert pose.keypoints is not None  # a pose model always decodes keypoints
             index = match_pose_to_masks(seg.boxes, seg.masks, pose.boxes, pose.keypoints, min_iou=c.match_min_iou,
                                         kpt_conf=c.kpt_conf, near_px=c.match_near_px)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -107,3 +108,19 @@ def test_the_old_pipeline_name_says_where_it_went() -> None:
 
     with pytest.raises(AttributeError, match=r"applefit\.pipeline"):
         applefit.detect.Pipeline  # noqa: B018 - the attribute access is the test
+
+
+def test_the_pose_model_in_its_own_thread_gives_the_same_detections(detector: Detector,
+                                                                    held_out_frames: list[Frame]) -> None:
+    assert detector.config.parallel_models  # the default
+    sequential = Detector(detector.seg_model, detector.pose_model,
+                          config=DetectConfig(**{**dataclasses.asdict(detector.config), "parallel_models": False}))
+    for f in held_out_frames[:4]:
+        a, b = detector.detect(f.rgb), sequential.detect(f.rgb)
+        assert len(a) > 0
+        np.testing.assert_array_equal(a.masks, b.masks)
+        np.testing.assert_array_equal(a.keypoints, b.keypoints)
+        np.testing.assert_array_equal(a.pose_index, b.pose_index)
+        assert a.pose is not None
+        assert b.pose is not None
+        np.testing.assert_array_equal(a.pose.boxes, b.pose.boxes)

@@ -16,7 +16,9 @@ worker thread; tracks apple IDs; publishes
   message, one per apple), when applefit_msgs is built and importable.
 
 The worker queue is bounded: when processing falls behind, the oldest waiting
-frame is dropped (counted and logged) rather than letting latency grow.
+frame is dropped (counted and logged) rather than letting latency grow; with
+``prefer_fresh`` a frame that has waited over half the frame interval gives way to the
+next one (:func:`fresh_wait_s`).
 
 Time jumps (loop playback, a restarted driver) restart the pairing and, when the stamps go
 back, the apple tracks; stray stamps are dropped (:mod:`applefit.bag.sync`). Every frame
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import queue
 import sys
 import threading
@@ -90,6 +93,10 @@ DEFAULTS: dict[str, Any] = {
     "sync_max_jump_s": 1.0,            # a stamp this far from its stream's newest breaks continuity
     "sync_jump_confirm": 3,            # consecutive such stamps that confirm a time jump (else outliers)
     "queue_size": 1,                   # frames waiting for the worker; beyond that the oldest is dropped
+    # When the worker frees up and the waiting frame has waited longer than half the frame interval,
+    # it takes the next frame instead (due sooner than the wait it saves): fresher results when
+    # processing is behind the camera, a few percent fewer of them. false = always the waiting one.
+    "prefer_fresh": True,
     "marker_lifetime_s": 0.5,
     "publish_debug_image": True,
     "gt_wait_s": 5.0,                  # in masks:=gt, how long a frame waits for its ground truth
@@ -123,6 +130,19 @@ class Job:
     epoch: int                                             # time base: a new one restarts the tracks
     timing: dict[str, float] = field(default_factory=dict)  # ms spent so far, per stage
     since: float = 0.0                                     # time.monotonic() the current wait began
+
+
+def fresh_wait_s(waited_s: float, interval_s: float) -> float:
+    """How long to wait for the next frame instead of taking one that has waited ``waited_s`` (0: take it).
+
+    The next frame is due in ``interval_s - waited_s``: worth waiting for when that is sooner than
+    the wait it saves, i.e. after half an interval; half an interval more allows for jitter. Past
+    that, or without a steady rate (NaN, or an interval of a second or more), the waiting frame
+    is the newest there is.
+    """
+    if not 0.0 < interval_s < 1.0 or waited_s <= 0.5 * interval_s:
+        return 0.0
+    return max(1.5 * interval_s - waited_s, 0.0)
 
 
 class TimedTracker(AppleTracker):
@@ -188,6 +208,7 @@ class AppleEstimator(Node):
         self._frame_id = ""
         self._started = time.monotonic()
         self._recent: deque[dict[str, float]] = deque(maxlen=RECENT_FRAMES)  # per frame: timing_ms + latency_ms
+        self._arrivals: deque[float] = deque(maxlen=16)  # time.monotonic() of the latest frames queued
         self._history: deque[tuple[float, dict[str, int]]] = deque(maxlen=1000)
         self._history.append((self._started, self._totals()))
 
@@ -354,6 +375,7 @@ class AppleEstimator(Node):
 
     def _enqueue(self, job: Job) -> None:
         job.since = time.monotonic()
+        self._arrivals.append(job.since)
         try:
             self.queue.put_nowait(job)
         except queue.Full:
@@ -373,6 +395,8 @@ class AppleEstimator(Node):
             except queue.Empty:
                 continue
             try:
+                if self.p["prefer_fresh"]:
+                    job = self._fresher(job)
                 job.timing["queue_ms"] = 1000 * (time.monotonic() - job.since)
                 self._process(job)
             except Exception as exc:  # noqa: BLE001 - one bad frame is counted and logged; the worker goes on
@@ -381,6 +405,20 @@ class AppleEstimator(Node):
                 text = f"frame not processed: {type(exc).__name__}: {exc}"
                 self._error(text)
                 self.warn_limited(f"process:{type(exc).__name__}", text)
+
+    def _fresher(self, job: Job) -> Job:
+        """``job``, or the next frame when that is due sooner than ``job`` has waited (see prefer_fresh)."""
+        times = np.asarray(self._arrivals)
+        interval = float(np.median(np.diff(times))) if len(times) >= 4 else math.nan
+        timeout = fresh_wait_s(time.monotonic() - job.since, interval)
+        if timeout <= 0.0:
+            return job
+        try:
+            newer = self.queue.get(timeout=timeout)
+        except queue.Empty:
+            return job
+        self._count("dropped")
+        return newer
 
     def _process(self, job: Job) -> None:
         if job.epoch != self._worker_epoch:
