@@ -15,14 +15,25 @@ Quick use::
 """
 
 from applefit.batch.bags import find_bags, is_bag, output_names
-from applefit.batch.runner import BagOutcome, BatchOptions, BatchSummary, is_complete, process_bag, run_bags
+from applefit.batch.runner import (
+    DASK_WORKER_CONFIG,
+    BagOutcome,
+    BatchOptions,
+    BatchSummary,
+    dask_worker_environment,
+    is_complete,
+    process_bag,
+    run_bags,
+)
 from applefit.batch.season import SeasonFiles, season_report, write_season
 
 __all__ = [
+    "DASK_WORKER_CONFIG",
     "BagOutcome",
     "BatchOptions",
     "BatchSummary",
     "SeasonFiles",
+    "dask_worker_environment",
     "find_bags",
     "is_bag",
     "is_complete",

@@ -151,6 +151,26 @@ def _init_worker(counter: Any, cv_threads: int) -> None:
     cv2.setNumThreads(cv_threads)
 
 
+#: Dask worker settings for applefit (``dask.config`` keys): each bag's work holds the GIL for long
+#: stretches, and every wake-up of another thread in the worker process takes it away (the profiler
+#: samples every 10 ms, the event-loop health check runs every 20 ms, the memory monitor every 100 ms).
+#: Set them where the workers start: ``dask.config.set(DASK_WORKER_CONFIG)`` before a ``LocalCluster``,
+#: or as environment variables (:func:`dask_worker_environment`) for ``dask worker`` and dask-jobqueue.
+DASK_WORKER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "1s",
+}
+
+
+def dask_worker_environment() -> dict[str, str]:
+    """:data:`DASK_WORKER_CONFIG` as ``DASK_...`` environment variables (Dask's own naming)."""
+    def env(key: str) -> str:
+        return "DASK_" + "__".join(part.replace("-", "_").upper() for part in key.split("."))
+    return {env(k): str(v) for k, v in DASK_WORKER_CONFIG.items()}
+
+
 def _init_dask_worker() -> None:
     import cv2
 

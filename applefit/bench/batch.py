@@ -6,8 +6,8 @@ Renders ``--bags`` synthetic tree-row bags, then measures the same bags:
    does today without the batch mode);
 2. **local workers**: ``applefit run`` on all bags with ``--workers N`` for each N of ``--workers``;
 3. **Dask**: the same bags on a ``LocalCluster`` of the best N worker processes (one thread
-   each, Dask's profiler off unless ``--dask-profiler``), listening on 127.0.0.1 only, with no
-   dashboard (``--no-dask`` skips it).
+   each, :data:`applefit.batch.DASK_WORKER_CONFIG` unless ``--dask-defaults``), listening on
+   127.0.0.1 only, with no dashboard (``--no-dask`` skips it).
 
 Each bag's ``apples.csv`` must be identical in every run (checked; a difference is reported).
 Reported: total frames / wall-clock second of each, and the ratios the targets are about.
@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from applefit.batch import BatchOptions, run_bags
+from applefit.batch import DASK_WORKER_CONFIG, BatchOptions, run_bags
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,8 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--masks", choices=("model", "gt"), default="model",
                         help="model: the bundled detection models (default); gt: ground-truth masks")
     parser.add_argument("--no-dask", action="store_true", help="skip the Dask run")
-    parser.add_argument("--dask-profiler", action="store_true",
-                        help="keep Dask's statistical profiler on in the workers (off by default, as recommended)")
+    parser.add_argument("--dask-defaults", action="store_true",
+                        help="Dask's default worker settings (profiler on, 20 ms event-loop tick) instead of "
+                             "applefit.batch.DASK_WORKER_CONFIG, the recommended ones")
     parser.add_argument("--seed", type=int, default=5000, help="seed of the first bag")
     parser.add_argument("--keep", type=Path, default=None, help="keep bags and outputs in this directory")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
@@ -102,9 +103,7 @@ def run(args: argparse.Namespace) -> int:
 
         out = root / "dask"
         shutil.rmtree(out, ignore_errors=True)
-        # Dask's statistical profiler samples every worker thread every 10 ms; with applefit's
-        # three threads per bag that costs throughput, so the README recommends turning it off.
-        with dask.config.set({"distributed.worker.profile.enabled": args.dask_profiler}), \
+        with dask.config.set({} if args.dask_defaults else DASK_WORKER_CONFIG), \
                 LocalCluster(n_workers=best[1], processes=True, threads_per_worker=1, host="127.0.0.1",
                              dashboard_address=None) as cluster:  # type: ignore[no-untyped-call]  # not annotated
             t0 = time.monotonic()

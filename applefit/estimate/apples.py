@@ -48,7 +48,7 @@ def _cap_angle_deg(points: np.ndarray, center: np.ndarray) -> float:
     return float(np.percentile(ang, 98))
 
 
-def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIntrinsics,
+def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: float, k: CameraIntrinsics,
                   kp: np.ndarray | None, cfg: GeometryConfig, *, rgb: np.ndarray | None = None) -> AppleEstimate:
     out = AppleEstimate(index=index)
     n_px = int(mask.sum())
@@ -63,7 +63,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth_m: np.ndarray, k: CameraIn
     pad = max(cfg.edge_erode_px + 1, int(math.ceil(cfg.refine_search_px)) + 8 if cfg.refine_outline else 0)
     y0, x0 = max(int(rows[0]) - pad, 0), max(int(cols[0]) - pad, 0)
     y1, x1 = int(rows[-1]) + pad + 1, int(cols[-1]) + pad + 1
-    crop, depth_c = mask[y0:y1, x0:x1], depth_m[y0:y1, x0:x1]
+    # Metres (NaN invalid) for the window only: converting the whole image costs more than the windows.
+    crop, depth_c = mask[y0:y1, x0:x1], depth_to_metres(depth[y0:y1, x0:x1], depth_scale)
     cu, cv_, crad = enclosing_circle_px(crop)
     out.circle_px = (cu + x0, cv_ + y0, crad)
     if n_px < cfg.min_mask_px:
@@ -223,8 +224,7 @@ def estimate_apples(depth: Any, intrinsics: CameraIntrinsics, masks: Any, keypoi
     stack = check_masks(masks, intrinsics.shape)
     kps = check_keypoints(keypoints, len(stack))
     image = check_rgb(rgb, intrinsics.shape)
-    depth_m = depth_to_metres(depth, depth_scale)
-    return [_estimate_one(i, stack[i], depth_m, intrinsics, None if kps is None else kps[i], cfg, rgb=image)
+    return [_estimate_one(i, stack[i], depth, depth_scale, intrinsics, None if kps is None else kps[i], cfg, rgb=image)
             for i in range(len(stack))]
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from applefit.batch import BatchOptions, find_bags, output_names, run_bags
+from applefit.batch import DASK_WORKER_CONFIG, BatchOptions, dask_worker_environment, find_bags, output_names, run_bags
 from applefit.errors import InputError
 from applefit.pipeline import run_bag
 from applefit.synth import write_synthetic_bag
@@ -106,9 +106,16 @@ def test_local_workers_match_sequential_runs_and_a_rerun_skips_finished_bags(sea
 def test_a_local_dask_cluster_on_loopback_matches_sequential_runs(season: dict[str, Path]) -> None:
     distributed = pytest.importorskip("distributed")
     psutil = pytest.importorskip("psutil")
+    import dask
+
     out = season["root"] / "dask"
-    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1, host="127.0.0.1",
-                                  dashboard_address=None, protocol="tcp") as cluster:
+    with dask.config.set(DASK_WORKER_CONFIG), \
+            distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1, host="127.0.0.1",
+                                     dashboard_address=None, protocol="tcp") as cluster:
+        with distributed.Client(cluster) as client:
+            # The recommended settings reach the worker processes (through their nannies).
+            seen = client.run(lambda: [dask.config.get(k) for k in DASK_WORKER_CONFIG])
+            assert list(seen.values()) == [list(DASK_WORKER_CONFIG.values())] * 2
         # Every listener this test started (scheduler here, nannies and workers in children) is on loopback.
         procs = [psutil.Process(), *psutil.Process().children(recursive=True)]
         listening = [c.laddr for p in procs for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
@@ -120,3 +127,11 @@ def test_a_local_dask_cluster_on_loopback_matches_sequential_runs(season: dict[s
     assert summary.workers == 2
     assert sorted(o.name for o in summary.failed) == ["talker", "truncated"]
     _check_same_as_sequential(season, out)
+
+
+def test_the_worker_environment_sets_the_recommended_dask_config() -> None:
+    dask = pytest.importorskip("dask")
+    # What `dask worker` (and dask-jobqueue's job scripts) read from their environment.
+    with dask.config.set(dask.config.collect_env(dask_worker_environment())):
+        assert [dask.config.get(k) for k in DASK_WORKER_CONFIG] == list(DASK_WORKER_CONFIG.values())
+    assert dask.config.get("distributed.admin.tick.interval") == "20ms"  # Dask's own default, outside
