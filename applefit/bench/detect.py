@@ -20,6 +20,7 @@ synthetic frames (apples >= 30 % visible).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import platform
@@ -161,6 +162,11 @@ def run(args: argparse.Namespace) -> int:
     detect_frames = itertools.cycle(frames)
     det_ms = _median_ms(lambda: detector.detect(next(detect_frames).rgb), args.repeat)
     print(f"  {det_ms:.1f} ms  (target <= 150 ms)")
+    # The pose model's own thread (detect.parallel_models) against one model after the other.
+    one_after = Detector(seg, pose, config=dataclasses.replace(cfg, parallel_models=False))
+    seq_ms = _median_ms(lambda: one_after.detect(next(detect_frames).rgb), args.repeat)
+    print(f"  {seq_ms:.1f} ms with the pose model after the segmentation model (detect.parallel_models: false)")
+    out["pipeline_sequential_detect_ms"] = seq_ms
     process_frames = itertools.cycle(frames)
 
     def full() -> None:

@@ -38,8 +38,8 @@ class DetectConfig:
     # Run the pose model (keypoints for the stem axis); false = masks only.
     use_pose: bool = True
     # Run the pose model in a second thread while the segmentation model runs (onnxruntime releases
-    # the GIL): with a free core a frame costs the slower model, not both. False where every core
-    # already has work, e.g. one process per core (applefit run --workers).
+    # the GIL): with a free core a frame costs the slower model, not both; where every core already
+    # has work it gains nothing. False: one model after the other.
     parallel_models: bool = True
     # Input size for models exported with dynamic=True (0 = the size in the model's metadata);
     # fixed-size exports always run at their own size.
