@@ -135,3 +135,45 @@ def test_the_worker_environment_sets_the_recommended_dask_config() -> None:
     with dask.config.set(dask.config.collect_env(dask_worker_environment())):
         assert [dask.config.get(k) for k in DASK_WORKER_CONFIG] == list(DASK_WORKER_CONFIG.values())
     assert dask.config.get("distributed.admin.tick.interval") == "20ms"  # Dask's own default, outside
+
+
+def test_ctrl_c_stops_the_batch_and_keeps_the_finished_bags(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    bags = tmp_path / "bags"
+    bags.mkdir()
+    write_synthetic_bag(bags / "a_short.mcap", frames=3, fps=10, speed_mps=0.1, seed=51)
+    write_synthetic_bag(bags / "b_long.mcap", frames=40, fps=10, speed_mps=0.1, seed=52)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "applefit", "run", str(bags), "--out", str(out), "--masks", "gt", "--no-images",
+           "--workers", "1"]
+    # Its own process group, as a terminal's Ctrl-C reaches the command and its worker processes.
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "a_short" / "summary.json").exists() and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()[0]
+            time.sleep(0.05)
+        assert (out / "a_short" / "summary.json").exists(), "the first bag did not finish"
+        os.killpg(proc.pid, signal.SIGINT)
+        text, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, text
+    assert "Traceback" not in text, text
+    assert not (out / "b_long" / "summary.json").exists()
+    season = _rows(out / "season_apples.csv")
+    assert season, "the finished bag's rows are in the season table"
+    assert {r["bag"] for r in season} == {"a_short"}
+    # A rerun finishes what was interrupted and leaves the finished bag as it was.
+    before = (out / "a_short" / "apples.csv").stat().st_mtime_ns
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert (out / "b_long" / "summary.json").exists()
+    assert (out / "a_short" / "apples.csv").stat().st_mtime_ns == before
+    assert {r["bag"] for r in _rows(out / "season_apples.csv")} == {"a_short", "b_long"}
