@@ -72,7 +72,8 @@ class BagPlayer(Node):
         self._waiting_since = time.monotonic()
         self._matched_at: float | None = None
         self._next: tuple[str, str, int, Any] | None = None
-        self.timer = self.create_timer(0.002, self._tick)
+        # Polls every 10 ms while waiting for subscribers; then wakes when each message is due (_wake_in).
+        self.timer = self.create_timer(0.01, self._tick)
 
     def _iterate(self) -> Iterator[tuple[str, str, int, Any]]:
         """(topic, msgtype, log_time_ns, message) of the bag, over and over with loop:=true."""
@@ -149,7 +150,9 @@ class BagPlayer(Node):
                     self._t0_wall = time.monotonic()
                     if self.p["restamp"]:
                         self._offset_ns = time.time_ns() - t
-                if (t - self._t0_bag) * 1e-9 / rate > time.monotonic() - self._t0_wall:
+                due_s = (t - self._t0_bag) * 1e-9 / rate - (time.monotonic() - self._t0_wall)
+                if due_s > 0:
+                    self._wake_in(due_s)
                     return
                 self._publish(topic, msgtype, msg)
                 self._last_t = t
@@ -157,6 +160,13 @@ class BagPlayer(Node):
         except AppleFitError as exc:
             self.get_logger().error(str(exc))
             self.done, self.exit_code = True, 1
+
+    def _wake_in(self, seconds: float) -> None:
+        """Next tick when the next message is due (polling at a fixed high rate would keep a core busy)."""
+        period_ns = int(min(max(seconds, 0.0005), 0.05) * 1e9)
+        if period_ns != self.timer.timer_period_ns:
+            self.timer.timer_period_ns = period_ns
+        self.timer.reset()
 
     def _finish(self) -> None:
         self.done = True
