@@ -17,8 +17,8 @@ worker thread; tracks apple IDs; publishes
 
 The worker queue is bounded: when processing falls behind, the oldest waiting
 frame is dropped (counted and logged) rather than letting latency grow; with
-``prefer_fresh`` a frame that has waited over half the frame interval gives way to the
-next one (:func:`fresh_wait_s`).
+``prefer_fresh`` (and ``queue_size`` 1) a frame that has waited over half the frame
+interval gives way to the next one (:func:`fresh_wait_s`).
 
 Time jumps (loop playback, a restarted driver) restart the pairing and, when the stamps go
 back, the apple tracks; stray stamps are dropped (:mod:`applefit.bag.sync`). Every frame
@@ -93,9 +93,9 @@ DEFAULTS: dict[str, Any] = {
     "sync_max_jump_s": 1.0,            # a stamp this far from its stream's newest breaks continuity
     "sync_jump_confirm": 3,            # consecutive such stamps that confirm a time jump (else outliers)
     "queue_size": 1,                   # frames waiting for the worker; beyond that the oldest is dropped
-    # When the worker frees up and the waiting frame has waited longer than half the frame interval,
-    # it takes the next frame instead (due sooner than the wait it saves): fresher results when
-    # processing is behind the camera, a few percent fewer of them. false = always the waiting one.
+    # With queue_size 1: when the worker frees up and the waiting frame has waited longer than half the
+    # frame interval, it takes the next frame instead (due sooner than the wait it saves): fresher
+    # results when processing is behind the camera. false = always the waiting one.
     "prefer_fresh": True,
     "marker_lifetime_s": 0.5,
     "publish_debug_image": True,
@@ -395,7 +395,8 @@ class AppleEstimator(Node):
             except queue.Empty:
                 continue
             try:
-                if self.p["prefer_fresh"]:
+                if self.p["prefer_fresh"] and self.queue.maxsize == 1:
+                    # Only in newest-frame mode: a deeper queue asks for every frame, in order.
                     job = self._fresher(job)
                 job.timing["queue_ms"] = 1000 * (time.monotonic() - job.since)
                 self._process(job)

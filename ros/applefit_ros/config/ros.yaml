@@ -36,7 +36,7 @@
     sync_max_jump_s: 1.0             # a stamp this far from its stream's newest breaks continuity, s
     sync_jump_confirm: 3             # that many such stamps in a row are a time jump (fewer: outliers, dropped)
     queue_size: 1                    # frames waiting for processing; beyond that the oldest is dropped
-    prefer_fresh: true               # a frame waiting over half the frame interval gives way to the next one
+    prefer_fresh: true               # queue_size 1: a frame waiting over half the frame interval gives way to the next
     marker_lifetime_s: 0.5
     publish_debug_image: true        # only rendered while someone subscribes
     gt_wait_s: 5.0                   # masks:=gt: how long a frame waits for its ground truth
