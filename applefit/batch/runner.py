@@ -144,11 +144,15 @@ def process_bag(bag: str, out: str, options: BatchOptions) -> BagOutcome:
                       unique_apples=summary.unique_apples, seconds=time.monotonic() - t0)
 
 
-def _init_worker(counter: Any, cv_threads: int) -> None:
-    _SHARED["frames"] = counter
+def _opencv_threads(n: int) -> None:
     import cv2
 
-    cv2.setNumThreads(cv_threads)
+    cv2.setNumThreads(n)
+
+
+def _init_worker(counter: Any, cv_threads: int) -> None:
+    _SHARED["frames"] = counter
+    _opencv_threads(cv_threads)
 
 
 #: Dask worker settings for applefit (``dask.config`` keys): each bag's work holds the GIL for long
@@ -169,12 +173,6 @@ def dask_worker_environment() -> dict[str, str]:
     def env(key: str) -> str:
         return "DASK_" + "__".join(part.replace("-", "_").upper() for part in key.split("."))
     return {env(k): str(v) for k, v in DASK_WORKER_CONFIG.items()}
-
-
-def _init_dask_worker() -> None:
-    import cv2
-
-    cv2.setNumThreads(1)
 
 
 # -- the batch -------------------------------------------------------------------------------------------
@@ -296,7 +294,7 @@ def _run_dask(jobs: list[tuple[int, str, str]], options: BatchOptions, address: 
         n_workers = len(client.scheduler_info().get("workers", {}))
         # Dask's convention is one thread per library in a worker (its nanny sets OMP_NUM_THREADS=1):
         # OpenCV's own pool would oversubscribe the cores shared with the other workers.
-        client.run(_init_dask_worker)
+        client.run(_opencv_threads, 1)
         futures = {client.submit(process_bag, bag, out, options, pure=False): i for i, bag, out in jobs}
         try:
             for fut in as_completed(futures):  # type: ignore[no-untyped-call]  # distributed is not annotated

@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--soak-fps", type=float, default=30.0)
     parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                         help="an apple_estimator parameter for the latency and soak runs (repeatable), "
-                             "e.g. measure_process:=false")
+                             "e.g. prefer_fresh:=false")
     parser.add_argument("--qos", choices=("reliable", "best_effort"), default="reliable",
                         help="estimator subscription reliability (the player publishes reliable)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: from the pid, 1..100)")
