@@ -76,3 +76,7 @@ detect:
   match_near_px: 3             # a keypoint counts as on the mask within this many pixels
   threads: 0                   # onnxruntime threads per model (0 = all cores)
   mask_edge_sigma_px: 3.0      # outline error of model masks, px (replaces geometry.mask_edge_sigma_px for them)
+  tiles: auto                  # large images: auto = also run on overlapping windows when the image side is over
+                               # tile_max_scale x the model input (never at 640x480 or 848x480), off, or COLSxROWS
+  tile_max_scale: 2.5          # auto: each window shrunk at most this many times to the model input
+  tile_overlap: 0.2            # share of a window that neighbouring windows share

@@ -20,6 +20,7 @@ from applefit.detect.decode import Detections
 from applefit.detect.match import match_pose_to_masks
 from applefit.detect.model import YoloModel
 from applefit.detect.preprocess import CHANNEL_ORDERS, LETTERBOX_MODES, check_image
+from applefit.detect.tiles import Window, auto_grid, merge_window_masks, parse_tiles, paste, tile_windows, window_masks
 from applefit.errors import ConfigError, InputError
 
 #: The bundled demo models (trained on applefit.synth scenes; see MODEL_CARD.md there).
@@ -71,8 +72,20 @@ class DetectConfig:
     # stride of 4 model pixels (about 6 image pixels at 416 px input on 640x480): 3 px is half a
     # prototype cell, not a value fitted to data.
     mask_edge_sigma_px: float = 3.0
+    # Images much larger than the model input (applefit.detect.tiles): "auto" cuts an image whose
+    # side is over tile_max_scale x the segmentation model's input into the fewest overlapping
+    # windows that each are not (a 640x480 or 848x480 frame is never cut: no extra cost), runs the
+    # models on every window and on the whole image and merges the masks; "off" = the whole image
+    # only; "COLSxROWS" (e.g. "3x2") a fixed grid. Neighbouring windows share tile_overlap of a window.
+    tiles: str = "auto"
+    tile_max_scale: float = 2.5
+    tile_overlap: float = 0.2
 
     def __post_init__(self) -> None:
+        parse_tiles(self.tiles)
+        if not 0.0 <= self.tile_overlap <= 0.5 or self.tile_max_scale < 1.0:
+            raise ConfigError("detect.tile_overlap must be in [0, 0.5] and detect.tile_max_scale >= 1, got "
+                              f"{self.tile_overlap} and {self.tile_max_scale}")
         if self.channels not in CHANNEL_ORDERS:
             raise ConfigError(f"detect.channels must be one of {CHANNEL_ORDERS}, got {self.channels!r}")
         if self.letterbox not in LETTERBOX_MODES:
@@ -143,9 +156,37 @@ class Detector:
         return cls(seg, pose, config=cfg)
 
     def detect(self, rgb: np.ndarray) -> AppleDetections:
-        """Run both models on ``rgb`` ((H, W, 3) uint8 in ``config.channels`` order) and match them per mask."""
-        c = self.config
+        """Run both models on ``rgb`` ((H, W, 3) uint8 in ``config.channels`` order) and match them per mask.
+
+        An image much larger than the model input is also cut into windows (``config.tiles``);
+        then ``pose`` holds every window's pose detections in image pixels, and ``pose_index``
+        points into it.
+        """
         check_image(rgb, name="rgb")
+        windows = self.windows(rgb.shape[1], rgb.shape[0])
+        if len(windows) == 1:
+            return self._detect_window(rgb)
+        parts = [self._detect_window(np.ascontiguousarray(rgb[y0:y1, x0:x1])) for x0, y0, x1, y1 in windows]
+        return _merge_windows(parts, windows, rgb.shape[:2])
+
+    def windows(self, width: int, height: int) -> list[Window]:
+        """The windows :meth:`detect` runs the models on: the whole image first, then the tiles if any."""
+        c = self.config
+        whole: Window = (0, 0, width, height)
+        grid = parse_tiles(c.tiles)
+        if grid == "off":
+            return [whole]
+        if grid == "auto":
+            grid = auto_grid(width, height, model_px=max(self.seg_model.info.imgsz), max_scale=c.tile_max_scale,
+                             overlap=c.tile_overlap)
+        if grid == (1, 1):
+            return [whole]
+        assert not isinstance(grid, str)
+        return [whole, *tile_windows(width, height, grid, overlap=c.tile_overlap)]
+
+    def _detect_window(self, rgb: np.ndarray) -> AppleDetections:
+        """Both models on one image (or window), matched per mask."""
+        c = self.config
         rect = c.letterbox == "auto"  # the config decides, also for models built outside from_config
         pose_model = self.pose_model
         pending: Future[Detections] | None = None
@@ -184,6 +225,48 @@ class Detector:
         kp[..., 2] = np.where(kp[..., 2] >= self.config.kpt_conf, kp[..., 2], 0.0)
         out[matched] = kp
         return out
+
+
+def _merge_windows(parts: list[AppleDetections], windows: list[Window], shape: tuple[int, int]) -> AppleDetections:
+    """One image's detections from its windows' (``windows[0]`` the whole image): cut masks and duplicates dropped."""
+    height, width = shape
+    candidates = []
+    for w, (part, (x0, y0, x1, y1)) in enumerate(zip(parts, windows, strict=True)):
+        inner = (x0 > 0, y0 > 0, x1 < width, y1 < height) if w else (False, False, False, False)
+        candidates += window_masks(w, (x0, y0), part.masks, part.scores, inner=inner)
+    kept = merge_window_masks(candidates)
+    n = len(kept)
+    origins = np.array([w[:2] for w in windows], dtype=float)  # (windows, 2): u, v of each window's corner
+    win = np.array([k.window for k in kept], dtype=np.int64)
+    picked = [(parts[k.window], k.index) for k in kept]
+    boxes = np.array([p.boxes[i] for p, i in picked]).reshape(n, 4) + np.tile(origins[win], 2)
+    scores = np.array([k.score for k in kept], dtype=float)
+    classes = np.array([p.segmentation.classes[i] if p.segmentation is not None else 0 for p, i in picked],
+                       dtype=np.int64)
+    keypoints = np.array([p.keypoints[i] for p, i in picked]).reshape(n, 3, 3)
+    pose_index = np.array([p.pose_index[i] for p, i in picked], dtype=np.int64)
+    matched = pose_index >= 0
+    keypoints[matched, :, :2] += origins[win[matched], None, :]
+    pose = None
+    if all(p.pose is not None for p in parts):
+        shifted = [_shifted(p.pose, o) for p, o in zip(parts, origins, strict=True) if p.pose is not None]
+        first = np.cumsum([0] + [len(d) for d in shifted])[:-1]
+        pose_index = np.where(matched, pose_index + first[win], -1)
+        pose = Detections(boxes=np.concatenate([d.boxes for d in shifted]),
+                          scores=np.concatenate([d.scores for d in shifted]),
+                          classes=np.concatenate([d.classes for d in shifted]),
+                          keypoints=np.concatenate([d.keypoints for d in shifted if d.keypoints is not None]))
+    masks = paste(kept, shape)
+    return AppleDetections(masks=masks, boxes=boxes, scores=scores, keypoints=keypoints, pose_index=pose_index,
+                           segmentation=Detections(boxes=boxes, scores=scores, classes=classes, masks=masks),
+                           pose=pose)
+
+
+def _shifted(found: Detections, origin: np.ndarray) -> Detections:
+    """A window's box and keypoint detections in image pixels (``origin``: the window's corner u, v)."""
+    keypoints = None if found.keypoints is None else found.keypoints + np.r_[origin, 0.0]
+    return Detections(boxes=found.boxes + np.tile(origin, 2), scores=found.scores, classes=found.classes,
+                      keypoints=keypoints)
 
 
 def load_detect_config(path: str | Path | None = None, **overrides: Any) -> DetectConfig:

@@ -204,6 +204,26 @@ def test_hand_mask_geometry(frames: list[akfruit.AkFruitFrame]) -> None:
             assert abs(v.diameter_mm("radius") / 120.0 - 1) < 0.10, v.frame_name
 
 
+@pytest.mark.skipif(not BUNDLED_MODELS, reason="bundled models absent")
+def test_tiles_let_the_bundled_models_find_the_labelled_apples(frames: list[akfruit.AkFruitFrame]) -> None:
+    # 1920x1080 frames with apples 30-90 px across: letterboxed whole to the 416 px model they shrink 4.6
+    # times. The bound is issue 12's target (recall 0.80 at mask IoU 0.5), not a measured value.
+    from applefit.detect import Detector
+    from applefit.pipeline import match_truth
+
+    found = {}
+    for tiles in ("auto", "off"):
+        detector = Detector.from_config(threads=1, tiles=tiles)
+        hits = 0
+        for frame in frames:
+            assert len(detector.windows(WIDTH, HEIGHT)) == (7 if tiles == "auto" else 1)
+            pairs = match_truth(frame.masks(), detector.detect(frame.rgb).masks, min_iou=0.5)
+            hits += sum(pairs[i] is not None for i, o in enumerate(frame.objects) if not o.is_sphere)
+        found[tiles] = hits / (len(frames) * APPLES_PER_FRAME)
+    assert found["auto"] >= 0.80
+    assert found["auto"] > found["off"]
+
+
 @needs_data
 def test_bench_real_writes_csv_and_json(tmp_path: Path) -> None:
     out_csv, out_json = tmp_path / "real.csv", tmp_path / "real.json"
