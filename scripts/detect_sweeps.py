@@ -6,7 +6,8 @@
 3. the 3D axis from the model's keypoints against ``detect.kpt_conf`` (80 frames, apples 0.3-1.0 m,
    at least 50 % visible, found with mask IoU >= 0.5).
 
-    .venv/bin/python scripts/detect_sweeps.py [--seg SEG.onnx] [--pose POSE.onnx]   (default: the bundled models)
+    .venv/bin/python scripts/detect_sweeps.py [--seg SEG.onnx] [--pose POSE.onnx | --keypoint-model KP.onnx]
+    (default: the bundled segmentation and keypoint models; --pose: keypoints from that pose model)
 """
 
 from __future__ import annotations
@@ -18,16 +19,16 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import mannwhitneyu
 
-from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, Detections, mask_boxes
+from applefit.detect import BUNDLED_KEYPOINTS, BUNDLED_SEG, Detections, mask_boxes
 from applefit.pipeline import Pipeline
-from applefit.synth import render_frame
+from applefit.synth import Frame, render_frame
 from applefit.training.evaluate import RecallStats, greedy_match, mask_iou, matched_keypoints, whole_visible
 from applefit.training.labels import keep_instances, visible_in_image
 
 TEST_SEED = 200_000
 SCORE_THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.25)
 KPT_THRESHOLDS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
-AXIS_KPT_THRESHOLDS = (0.3, 0.4, 0.45, 0.5)
+AXIS_KPT_THRESHOLDS = (0.3, 0.4, 0.45, 0.5, 0.6)
 
 
 def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int = 100) -> None:
@@ -43,7 +44,9 @@ def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int
             k = det.scores >= c
             st.add(Detections(boxes=det.boxes[k], scores=det.scores[k], classes=det.classes[k], masks=det.masks[k]),
                    f.masks, whole_visible(f))
-        if i < n_pose_frames and pipe.detector.pose_model is not None:
+        if i < n_pose_frames and pipe.detector.keypoint_model is not None:
+            rows.append(crop_keypoints(pipe, f, vis))
+        elif i < n_pose_frames and pipe.detector.pose_model is not None:
             kp = np.asarray(f.keypoints, float).copy()
             h, w = f.masks.shape[1:]
             kp[..., 2] = visible_in_image(kp, w, h).astype(float)
@@ -65,6 +68,27 @@ def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int
               f"recall {(visible & pred).sum() / visible.sum():.3f}")
     auc = mannwhitneyu(conf[visible], conf[~visible]).statistic / (visible.sum() * (~visible).sum())
     print(f"AUC {auc:.3f}")
+
+
+def crop_keypoints(pipe: Pipeline, f: Frame, vis: np.ndarray) -> np.ndarray:
+    """(n, 3) keypoint index, visible 1/0, confidence of the keypoint model on the detections matched to the
+    labelled apples (mask IoU >= 0.5), with kpt_conf 0 so every confidence is seen."""
+    detector = pipe.detector
+    base = detector.config
+    detector.config = dataclasses.replace(base, kpt_conf=0.0)
+    try:
+        found = detector.detect(f.rgb)
+    finally:
+        detector.config = base
+    h, w = f.masks.shape[1:]
+    truth = np.asarray(f.keypoints, float).copy()
+    truth[..., 2] = visible_in_image(truth, w, h).astype(float)
+    keep = keep_instances(f.masks, vis)
+    out = []
+    for t, d in enumerate(greedy_match(mask_iou(f.masks, found.masks), 0.5)):
+        if d >= 0 and keep[t]:
+            out += [(j, truth[t, j, 2], found.keypoints[d, j, 2]) for j in range(3)]
+    return np.array(out, dtype=float).reshape(-1, 3)
 
 
 def axis_against_kpt_conf(pipe: Pipeline, n_frames: int = 80) -> None:
@@ -97,9 +121,14 @@ def axis_against_kpt_conf(pipe: Pipeline, n_frames: int = 80) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seg", type=Path, default=BUNDLED_SEG)
-    ap.add_argument("--pose", type=Path, default=BUNDLED_POSE)
+    ap.add_argument("--pose", type=Path, default=None, help="an ultralytics pose model (default: the keypoint model)")
+    ap.add_argument("--keypoint-model", type=Path, default=BUNDLED_KEYPOINTS)
     args = ap.parse_args()
-    pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), pose_model=str(args.pose.resolve()))
+    if args.pose is not None:
+        pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), pose_model=str(args.pose.resolve()))
+    else:
+        pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()),
+                                    keypoint_model=str(args.keypoint_model.resolve()))
     recall_and_keypoints(pipe)
     axis_against_kpt_conf(pipe)
 

@@ -6,7 +6,9 @@ Times, in ms per 640x480 frame (median over ``--repeat`` runs after a warm-up):
   320 px models by default; pass e.g. ``--seg runs/export/apple_seg_640.onnx`` for 640 px);
 * preprocessing (letterbox + tensor) and post-processing alone (NMS, masks, keypoints,
   matching), on typical frames and on a frame with >= 20 apples in view;
-* the full detection (``Detector.detect``: both models, decoding, matching) and the whole
+* the keypoint model on one frame's apples (crops, then one batched ``session.run``);
+* the full detection (``Detector.detect``: segmentation, decoding, keypoints; also with the
+  pose model instead of the keypoint model, in its own thread and after the segmentation) and the whole
   per-frame chain with the geometry (``Pipeline.process``: what the demo, ``applefit run``
   and the node run per frame).
 
@@ -32,7 +34,17 @@ from typing import Any
 
 import numpy as np
 
-from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, DetectConfig, Detector, Letterbox, YoloModel
+from applefit.detect import (
+    BUNDLED_KEYPOINTS,
+    BUNDLED_POSE,
+    BUNDLED_SEG,
+    DetectConfig,
+    Detector,
+    KeypointModel,
+    Letterbox,
+    YoloModel,
+)
+from applefit.detect.keypoints import crop_inputs, crop_windows
 from applefit.detect.match import match_pose_to_masks
 from applefit.detect.preprocess import to_input_tensor
 from applefit.pipeline import Pipeline
@@ -45,7 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seg", type=Path, action="append", default=None,
                         help="segmentation ONNX model(s) to time (repeatable; default: bundled)")
     parser.add_argument("--pose", type=Path, action="append", default=None,
-                        help="pose ONNX model(s) to time (repeatable; default: bundled)")
+                        help="pose ONNX model(s) to time (repeatable; default: bundled; with --vs-ultralytics, "
+                             "applefit's chain then takes its keypoints from it)")
+    parser.add_argument("--keypoint-model", type=Path, default=None,
+                        help="top-down keypoint ONNX model (default: bundled)")
     parser.add_argument("--imgsz", type=int, action="append", default=None,
                         help="input size(s) for dynamic-shape models (default 640 and 320)")
     parser.add_argument("--frames", type=int, default=4, help="synthetic frames to cycle through (default 4)")
@@ -110,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
         from applefit.bench.vs_ultralytics import compare, print_comparison
 
         result = compare(_frames(max(1, args.frames)), repeat=args.repeat, threads=args.threads,
-                         seg_path=seg_paths[0], pose_path=pose_paths[0])
+                         seg_path=seg_paths[0], pose_path=pose_paths[0],
+                         keypoint_path=None if args.pose else (args.keypoint_model or BUNDLED_KEYPOINTS))
         print_comparison(result)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -146,8 +162,20 @@ def run(args: argparse.Namespace) -> int:
     cfg = DetectConfig(threads=args.threads)
     seg = YoloModel(seg_paths[0], task="segment", threads=args.threads)
     pose = YoloModel(pose_paths[0], task="pose", threads=args.threads)
-    detector = Detector(seg, pose, config=cfg)
+    keypoints = KeypointModel(args.keypoint_model or BUNDLED_KEYPOINTS, threads=args.threads)
+    detector = Detector(seg, keypoint_model=keypoints, config=cfg)
+    pose_detector = Detector(seg, pose, config=cfg)
     pipe = Pipeline(detector)
+
+    masks = detector.detect(frames[0].rgb).masks
+    windows = crop_windows(masks, margin=keypoints.margin)
+    crops = crop_inputs(frames[0].rgb, masks, windows, size=keypoints.crop_px)
+    crop_ms = _median_ms(partial(crop_inputs, frames[0].rgb, masks, windows, size=keypoints.crop_px), args.repeat)
+    kp_net = _median_ms(partial(keypoints.session.run, None, {keypoints.session.get_inputs()[0].name: crops}),
+                        args.repeat)
+    print(f"\nkeypoint model {str(keypoints.path)[-42:]}, {len(masks)} apples of a typical frame: "
+          f"crops {crop_ms:.2f} ms, network {kp_net:.2f} ms")
+    out["keypoints"] = {"path": str(keypoints.path), "apples": len(masks), "crop_ms": crop_ms, "network_ms": kp_net}
 
     crowded, _ = _crowded_frame(seg)
     print(f"\npost-processing alone (decode both models + matching), {seg.info.imgsz[1]} px models:")
@@ -158,14 +186,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {label:16s} {n:3d} apples detected: {ms:6.2f} ms")
         out["postprocess"][label] = {"apples": n, "ms": ms}
 
-    print("\nfull detection per 640x480 frame (Detector.detect: preprocessing, both networks, decoding, matching):")
+    print("\nfull detection per 640x480 frame (Detector.detect: preprocessing, networks, decoding, keypoints):")
     detect_frames = itertools.cycle(frames)
     det_ms = _median_ms(lambda: detector.detect(next(detect_frames).rgb), args.repeat)
-    print(f"  {det_ms:.1f} ms  (target <= 150 ms)")
+    print(f"  {det_ms:.1f} ms with the keypoint model (the default; target <= 150 ms)")
+    pose_ms = _median_ms(lambda: pose_detector.detect(next(detect_frames).rgb), args.repeat)
+    print(f"  {pose_ms:.1f} ms with the pose model instead (detect.keypoints: pose), in its own thread")
     # The pose model's own thread (detect.parallel_models) against one model after the other.
     one_after = Detector(seg, pose, config=dataclasses.replace(cfg, parallel_models=False))
     seq_ms = _median_ms(lambda: one_after.detect(next(detect_frames).rgb), args.repeat)
     print(f"  {seq_ms:.1f} ms with the pose model after the segmentation model (detect.parallel_models: false)")
+    out["pipeline_pose_detect_ms"] = pose_ms
     out["pipeline_sequential_detect_ms"] = seq_ms
     process_frames = itertools.cycle(frames)
 

@@ -9,9 +9,10 @@ frame so that the machine's state affects both alike, and the same ONNX files:
   resolution, OpenCV's minimum enclosing circle, median mask depth,
   ``rad = rad_px * Z / fx``, keypoints assigned to masks by box IoU, ``theta = atan2(dx, dy)``
   with y negated;
-* **applefit** (``Pipeline.process``): detection (both networks, decoding, keypoints matched
-  to masks), duplicate masks dropped, and the whole geometry of every apple (outline
-  refinement, sphere fit, circles, fusion, 3D axis).
+* **applefit** (``Pipeline.process``, its defaults): detection (the segmentation network,
+  decoding, the keypoint model on each apple's crop; with ``keypoint_path=None`` the pose
+  model matched to the masks instead), duplicate masks dropped, and the whole geometry of
+  every apple (outline refinement, sphere fit, circles, fusion, 3D axis).
 
 Reported: the median ms per frame of each side and applefit's throughput relative to it
 (ultralytics ms / applefit ms). Needs ``ultralytics`` (the train venv, ``.venv-train``);
@@ -28,7 +29,16 @@ from typing import Any
 import cv2
 import numpy as np
 
-from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, DetectConfig, Detector, YoloModel, box_iou
+from applefit.detect import (
+    BUNDLED_KEYPOINTS,
+    BUNDLED_POSE,
+    BUNDLED_SEG,
+    DetectConfig,
+    Detector,
+    KeypointModel,
+    YoloModel,
+    box_iou,
+)
 from applefit.errors import AppleFitError
 from applefit.geometry.circle import thesis_circle
 from applefit.pipeline import Pipeline, RGBDFrame
@@ -81,15 +91,20 @@ class ThesisChain:
 
 
 def compare(frames: list[Any], *, repeat: int, threads: int = 0, seg_path: Path = BUNDLED_SEG,
-            pose_path: Path = BUNDLED_POSE) -> dict[str, Any]:
+            pose_path: Path = BUNDLED_POSE, keypoint_path: Path | None = BUNDLED_KEYPOINTS) -> dict[str, Any]:
     """Time both chains on ``frames`` (synthetic frames: rgb, depth, intrinsics), interleaved; ms per frame.
 
     Each side is timed as a whole and in its two parts: detection (networks and decoding)
     and the per-apple step (the thesis's circle; applefit's geometry).
     """
     thesis = ThesisChain(seg_path, pose_path)
-    pipe = Pipeline(Detector(YoloModel(seg_path, task="segment", threads=threads),
-                             YoloModel(pose_path, task="pose", threads=threads), config=DetectConfig(threads=threads)))
+    seg = YoloModel(seg_path, task="segment", threads=threads)
+    cfg = DetectConfig(threads=threads)
+    if keypoint_path is not None:
+        detector = Detector(seg, keypoint_model=KeypointModel(keypoint_path, threads=threads), config=cfg)
+    else:
+        detector = Detector(seg, YoloModel(pose_path, task="pose", threads=threads), config=cfg)
+    pipe = Pipeline(detector)
     inputs = [(np.ascontiguousarray(f.rgb[..., ::-1]), f.depth.astype(np.float64) * 0.001,
                RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics)) for f in frames]
     times: dict[str, list[float]] = {k: [] for k in ("ultralytics_thesis", "ultralytics_predict", "thesis_step",

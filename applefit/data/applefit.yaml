@@ -62,7 +62,10 @@ detect:
   # applefit.detect.DetectConfig: YOLO segmentation + pose on onnxruntime (Pipeline)
   seg_model: ""                # ONNX file ("" = bundled applefit/models/apple_seg.onnx); relative to this file
   pose_model: ""               # ONNX file ("" = bundled applefit/models/apple_pose.onnx)
-  use_pose: true               # run the keypoint model (stem axis); false = masks only
+  keypoint_model: ""           # ONNX file ("" = bundled applefit/models/apple_keypoints.onnx, top-down on each apple)
+  use_pose: true               # keypoints at all (stem axis); false = masks only
+  keypoints: auto              # crop (keypoint model on each apple's crop), pose (pose model), or auto:
+                               # pose when pose_model names a model of one's own, else crop
   parallel_models: true        # pose model in a second thread while segmentation runs (false: one after the other)
   imgsz: 0                     # input size of dynamic-shape exports (0 = from the model); fixed exports ignore it
   letterbox: auto              # dynamic exports: auto = smallest stride-aligned rectangle (ultralytics predict), or square
@@ -71,7 +74,7 @@ detect:
   iou: 0.7                     # NMS IoU threshold (ultralytics default)
   pose_conf: 0.25              # pose score threshold
   max_det: 300                 # most detections per image after NMS (ultralytics default)
-  kpt_conf: 0.3                # keypoints below this confidence are reported as not visible (see MODEL_CARD)
+  kpt_conf: 0.5                # keypoints below this confidence (visibility probability) are reported as not visible
   match_min_iou: 0.3           # pose box must overlap the mask box at least this much to be matched
   match_near_px: 3             # a keypoint counts as on the mask within this many pixels
   threads: 0                   # onnxruntime threads per model (0 = all cores)

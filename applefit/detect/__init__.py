@@ -6,6 +6,11 @@ Quick use::
     detector = Detector.from_config()        # bundled demo models, default thresholds
     found = detector.detect(rgb)             # masks, boxes, scores, keypoints per apple
 
+Keypoints come from the top-down keypoint model on each apple's crop
+(:mod:`applefit.detect.keypoints`), or from an ultralytics pose model of one's own
+(``detect.pose_model``); images much larger than the model input are also cut into
+overlapping windows (:mod:`applefit.detect.tiles`).
+
 Detection only: measuring the detected apples is :func:`applefit.estimate_apples`, and
 :class:`applefit.pipeline.Pipeline` runs both on a frame (it used to be
 ``applefit.detect.Pipeline``). torch and ultralytics are not needed here; they are only
@@ -15,22 +20,34 @@ used to train (``applefit train``, :mod:`applefit.training`).
 from typing import NoReturn
 
 from applefit.detect.decode import Detections, box_iou, mask_boxes, nms
-from applefit.detect.detector import BUNDLED_POSE, BUNDLED_SEG, AppleDetections, DetectConfig, Detector
+from applefit.detect.detector import (
+    BUNDLED_KEYPOINTS,
+    BUNDLED_POSE,
+    BUNDLED_SEG,
+    AppleDetections,
+    DetectConfig,
+    Detector,
+    load_detect_config,
+)
+from applefit.detect.keypoints import KeypointModel
 from applefit.detect.match import match_pose_to_masks
 from applefit.detect.model import ModelInfo, YoloModel
 from applefit.detect.preprocess import Letterbox
 
 __all__ = [
+    "BUNDLED_KEYPOINTS",
     "BUNDLED_POSE",
     "BUNDLED_SEG",
     "AppleDetections",
     "DetectConfig",
     "Detections",
     "Detector",
+    "KeypointModel",
     "Letterbox",
     "ModelInfo",
     "YoloModel",
     "box_iou",
+    "load_detect_config",
     "mask_boxes",
     "match_pose_to_masks",
     "nms",

@@ -17,6 +17,7 @@ import numpy as np
 
 from applefit.config import load_section
 from applefit.detect.decode import Detections
+from applefit.detect.keypoints import KeypointModel
 from applefit.detect.match import match_pose_to_masks
 from applefit.detect.model import YoloModel
 from applefit.detect.preprocess import CHANNEL_ORDERS, LETTERBOX_MODES, check_image
@@ -27,6 +28,9 @@ from applefit.errors import ConfigError, InputError
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 BUNDLED_SEG = MODELS_DIR / "apple_seg.onnx"
 BUNDLED_POSE = MODELS_DIR / "apple_pose.onnx"
+BUNDLED_KEYPOINTS = MODELS_DIR / "apple_keypoints.onnx"
+#: Where the keypoints come from (``detect.keypoints``).
+KEYPOINT_SOURCES = ("auto", "crop", "pose")
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,8 +40,14 @@ class DetectConfig:
     # ONNX files; "" = the bundled demo models. Relative paths are relative to the YAML file.
     seg_model: str = ""
     pose_model: str = ""
-    # Run the pose model (keypoints for the stem axis); false = masks only.
+    # The top-down keypoint model (applefit.detect.keypoints); "" = the bundled one.
+    keypoint_model: str = ""
+    # Keypoints (stem axis) at all; false = masks only.
     use_pose: bool = True
+    # Where keypoints come from: "crop" = the keypoint model on each detected apple's crop, "pose" =
+    # the pose model's detections matched to the masks; "auto" = "pose" when pose_model names a model
+    # of one's own (an ultralytics pose export), else "crop" (the bundled keypoint model).
+    keypoints: str = "auto"
     # Run the pose model in a second thread while the segmentation model runs (onnxruntime releases
     # the GIL): with a free core a frame costs the slower model, not both; where every core already
     # has work it gains nothing. False: one model after the other.
@@ -57,11 +67,10 @@ class DetectConfig:
     pose_conf: float = 0.25
     # Most detections kept per image after NMS (ultralytics predict default: 300).
     max_det: int = 300
-    # A keypoint with a lower confidence is reported as not visible (confidence 0). Lower than
-    # ultralytics' drawing threshold 0.5 because the bundled pose model's confidence hardly
-    # separates visible from hidden keypoints (the model card has the sweep); raise it for a model
-    # that learned visibility.
-    kpt_conf: float = 0.3
+    # A keypoint with a lower confidence is reported as not visible (confidence 0). The bundled
+    # keypoint model's confidence is its probability that the keypoint is visible; ultralytics
+    # draws pose keypoints from 0.5 too.
+    kpt_conf: float = 0.5
     # Pose-to-mask matching: minimum box IoU, keypoint-on-mask tolerance in pixels.
     match_min_iou: float = 0.3
     match_near_px: int = 3
@@ -83,6 +92,8 @@ class DetectConfig:
 
     def __post_init__(self) -> None:
         parse_tiles(self.tiles)
+        if self.keypoints not in KEYPOINT_SOURCES:
+            raise ConfigError(f"detect.keypoints must be one of {KEYPOINT_SOURCES}, got {self.keypoints!r}")
         if not 0.0 <= self.tile_overlap <= 0.5 or self.tile_max_scale < 1.0:
             raise ConfigError("detect.tile_overlap must be in [0, 0.5] and detect.tile_max_scale >= 1, got "
                               f"{self.tile_overlap} and {self.tile_max_scale}")
@@ -127,13 +138,16 @@ class Detector:
     """
 
     def __init__(self, seg_model: YoloModel, pose_model: YoloModel | None = None, *,
-                 config: DetectConfig | None = None) -> None:
+                 keypoint_model: KeypointModel | None = None, config: DetectConfig | None = None) -> None:
         if seg_model.task != "segment":
             raise InputError(f"seg_model must be a segment model, got {seg_model.task!r}")
         if pose_model is not None and pose_model.task != "pose":
             raise InputError(f"pose_model must be a pose model, got {pose_model.task!r}")
+        if pose_model is not None and keypoint_model is not None:
+            raise InputError("give a pose_model or a keypoint_model, not both: keypoints come from one of them")
         self.seg_model = seg_model
         self.pose_model = pose_model
+        self.keypoint_model = keypoint_model
         self.config = config if config is not None else DetectConfig()
         self._pose_thread: ThreadPoolExecutor | None = None
 
@@ -149,25 +163,34 @@ class Detector:
         base = Path(path).resolve().parent if path is not None else Path.cwd()
         seg = YoloModel(_model_path(cfg.seg_model, BUNDLED_SEG, base), task="segment", imgsz=cfg.imgsz or None,
                         threads=cfg.threads, letterbox=cfg.letterbox)
-        pose = None
-        if cfg.use_pose:
+        pose = keypoints = None
+        if cfg.use_pose and keypoint_source(cfg) == "pose":
             pose = YoloModel(_model_path(cfg.pose_model, BUNDLED_POSE, base), task="pose", imgsz=cfg.imgsz or None,
                              threads=cfg.threads, letterbox=cfg.letterbox)
-        return cls(seg, pose, config=cfg)
+        elif cfg.use_pose:
+            keypoints = KeypointModel(_model_path(cfg.keypoint_model, BUNDLED_KEYPOINTS, base), threads=cfg.threads)
+        return cls(seg, pose, keypoint_model=keypoints, config=cfg)
 
     def detect(self, rgb: np.ndarray) -> AppleDetections:
         """Run both models on ``rgb`` ((H, W, 3) uint8 in ``config.channels`` order) and match them per mask.
 
         An image much larger than the model input is also cut into windows (``config.tiles``);
         then ``pose`` holds every window's pose detections in image pixels, and ``pose_index``
-        points into it.
+        points into it. With a keypoint model the keypoints come from each mask's crop of the
+        whole image (``pose`` None, ``pose_index`` -1).
         """
         check_image(rgb, name="rgb")
         windows = self.windows(rgb.shape[1], rgb.shape[0])
         if len(windows) == 1:
-            return self._detect_window(rgb)
-        parts = [self._detect_window(np.ascontiguousarray(rgb[y0:y1, x0:x1])) for x0, y0, x1, y1 in windows]
-        return _merge_windows(parts, windows, rgb.shape[:2])
+            found = self._detect_window(rgb)
+        else:
+            parts = [self._detect_window(np.ascontiguousarray(rgb[y0:y1, x0:x1])) for x0, y0, x1, y1 in windows]
+            found = _merge_windows(parts, windows, rgb.shape[:2])
+        if self.keypoint_model is not None:
+            kp = self.keypoint_model.predict(rgb, found.masks, channels=self.config.channels)
+            kp[..., 2] = np.where(kp[..., 2] >= self.config.kpt_conf, kp[..., 2], 0.0)
+            found.keypoints = kp
+        return found
 
     def windows(self, width: int, height: int) -> list[Window]:
         """The windows :meth:`detect` runs the models on: the whole image first, then the tiles if any."""
@@ -269,6 +292,13 @@ def _shifted(found: Detections, origin: np.ndarray) -> Detections:
                       keypoints=keypoints)
 
 
+def keypoint_source(cfg: DetectConfig) -> str:
+    """``detect.keypoints`` resolved: "pose" or "crop" (see :class:`DetectConfig`)."""
+    if cfg.keypoints != "auto":
+        return cfg.keypoints
+    return "pose" if cfg.pose_model else "crop"
+
+
 def load_detect_config(path: str | Path | None = None, **overrides: Any) -> DetectConfig:
     """The ``detect:`` section of a YAML file (defaults if ``path`` is None) with single parameters replaced."""
     cfg = load_section(DetectConfig, "detect", path)
@@ -287,4 +317,5 @@ def _model_path(value: str, default: Path, base: Path) -> Path:
     return p if p.is_absolute() else base / p
 
 
-__all__ = ["BUNDLED_POSE", "BUNDLED_SEG", "AppleDetections", "DetectConfig", "Detector", "load_detect_config"]
+__all__ = ["BUNDLED_KEYPOINTS", "BUNDLED_POSE", "BUNDLED_SEG", "KEYPOINT_SOURCES", "AppleDetections", "DetectConfig",
+           "Detector", "keypoint_source", "load_detect_config"]

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from applefit.errors import AppleFitError, InputError
+from applefit.training import keypoints as keypoint_training
 from applefit.training.labels import FLIP_IDX, KPT_SHAPE, LabelPolicy, keep_instances, pose_lines, segment_lines
 
 if TYPE_CHECKING:
@@ -108,6 +109,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e.add_argument("--imgsz", type=int, default=320)
     e.add_argument("--to", type=Path, required=True)
     e.set_defaults(_train_step=_run_export)
+
+    keypoint_training.add_arguments(sub)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from applefit.detect import DetectConfig, Detector
+from applefit.detect import BUNDLED_POSE, DetectConfig, Detector
 from applefit.errors import ConfigError, ModelError
 from applefit.synth import Frame
 from applefit.training.evaluate import RecallStats, greedy_match, mask_iou
@@ -28,11 +28,17 @@ def detector() -> Detector:
     return Detector.from_config()
 
 
-def test_recall_and_keypoints_on_held_out_frames(detector: Detector, held_out_frames: list[Frame]) -> None:
+@pytest.fixture(scope="module")
+def pose_detector() -> Detector:
+    """Keypoints from the bundled pose model (as with a pose model of one's own), not the keypoint model."""
+    return Detector.from_config(keypoints="pose")
+
+
+def test_recall_and_keypoints_on_held_out_frames(pose_detector: Detector, held_out_frames: list[Frame]) -> None:
     stats = RecallStats()
     kp_err = []
     for f in held_out_frames:
-        found = detector.detect(f.rgb)
+        found = pose_detector.detect(f.rgb)
         assert found.segmentation is not None
         assert found.pose is not None
         assert found.pose.keypoints is not None
@@ -56,7 +62,8 @@ def test_recall_and_keypoints_on_held_out_frames(detector: Detector, held_out_fr
     assert np.median(kp_err) < 15.0, f"keypoint errors {np.round(kp_err, 1)}"
 
 
-def test_detections_are_one_entry_per_mask(detector: Detector, held_out_frames: list[Frame]) -> None:
+def test_detections_are_one_entry_per_mask(pose_detector: Detector, held_out_frames: list[Frame]) -> None:
+    detector = pose_detector
     found = detector.detect(held_out_frames[0].rgb)
     n = len(found)
     assert n >= 1
@@ -95,6 +102,43 @@ def test_config_file_sets_thresholds_and_model_paths(tmp_path: Path, held_out_fr
         Detector.from_config(tmp_path / "e.yaml")
 
 
+def test_keypoints_come_from_the_keypoint_model_unless_a_pose_model_is_named(tmp_path: Path) -> None:
+    default = Detector.from_config(use_pose=True)
+    assert default.keypoint_model is not None
+    assert default.pose_model is None
+    own = Detector.from_config(pose_model=str(BUNDLED_POSE))  # a pose model of one's own: its keypoints
+    assert own.pose_model is not None
+    assert own.keypoint_model is None
+    with pytest.raises(ConfigError, match="keypoints"):
+        DetectConfig(keypoints="heatmap")
+    with pytest.raises(ModelError, match="not an applefit keypoint model"):
+        Detector.from_config(keypoint_model=str(BUNDLED_POSE))
+
+
+def test_the_keypoint_model_finds_visible_keypoints(detector: Detector, held_out_frames: list[Frame]) -> None:
+    """Top-down keypoints against the truth: placed within a few pixels, and confident where seen."""
+    err, conf_seen, conf_hidden = [], [], []
+    for f in held_out_frames:
+        found = detector.detect(f.rgb)
+        assert found.pose is None
+        vis = np.array([a.visible_fraction for a in f.apples])
+        m = greedy_match(mask_iou(f.masks, found.masks), 0.5)
+        for t, d in enumerate(m):
+            if d < 0 or vis[t] < 0.5:
+                continue
+            truth = f.apples[t].keypoints
+            seen = truth[:, 2] > 0
+            kp = found.keypoints[d]
+            err += list(np.linalg.norm(truth[seen & (kp[:, 2] > 0), :2] - kp[seen & (kp[:, 2] > 0), :2], axis=1))
+            conf_seen += list(kp[seen, 2])
+            conf_hidden += list(kp[~seen, 2])
+    assert len(err) >= 10
+    assert np.median(err) < 6.0, f"keypoint errors {np.round(err, 1)}"
+    # The confidence is a visibility test: most seen keypoints pass kpt_conf, most hidden ones do not.
+    assert np.mean(np.asarray(conf_seen) > 0) >= 0.7
+    assert np.mean(np.asarray(conf_hidden) > 0) <= 0.3
+
+
 def test_defaults_follow_ultralytics_predict() -> None:
     cfg = DetectConfig()
     assert (cfg.conf, cfg.iou, cfg.max_det, cfg.letterbox) == (0.25, 0.7, 300, "auto")
@@ -110,8 +154,9 @@ def test_the_old_pipeline_name_says_where_it_went() -> None:
         applefit.detect.Pipeline  # noqa: B018 - the attribute access is the test
 
 
-def test_the_pose_model_in_its_own_thread_gives_the_same_detections(detector: Detector,
+def test_the_pose_model_in_its_own_thread_gives_the_same_detections(pose_detector: Detector,
                                                                     held_out_frames: list[Frame]) -> None:
+    detector = pose_detector
     assert detector.config.parallel_models  # the default
     sequential = Detector(detector.seg_model, detector.pose_model,
                           config=DetectConfig(**{**dataclasses.asdict(detector.config), "parallel_models": False}))

@@ -112,7 +112,10 @@ def _wanted(frame: Frame) -> list[int]:
 
 @needs_models
 def test_tiles_find_far_apples_in_a_large_image_once_each(large_frames: list[Frame]) -> None:
-    tiled, whole = Detector.from_config(threads=1), Detector.from_config(threads=1, tiles="off")
+    # Keypoints from the pose model, whose per-window detections the merge carries over (the keypoint
+    # model runs on the merged masks of the whole image).
+    tiled = Detector.from_config(threads=1, keypoints="pose")
+    whole = Detector.from_config(threads=1, keypoints="pose", tiles="off")
     hits = {"tiled": 0, "whole": 0}
     total = 0
     for frame in large_frames:
