@@ -13,6 +13,8 @@
 #   6. pose fine-tuned at 416 px on C + D + E (current keypoint-visibility labels), exported at 320 px
 #   7. segmentation fine-tuned a third time at 416 px (the export size) on A-E, exported at 416 px (speed)
 #   8. held-out evaluation on set T (ultralytics val + applefit's COCO-style AP and recall, ONNX)
+#   9. the top-down keypoint model on apple crops (applefit train keypoint-data / keypoints; the next run resumes
+#      from applefit/training/checkpoints/apple_keypoints.pt with --resume)
 #
 # The shipped ONNX files are segmentation stage 4 (apple_seg_ft3, step 7) and pose stage 2 (apple_pose_ft,
 # step 6). Their .pt weights were lost (runs/ is not kept); scripts/recover_checkpoints.py rebuilt them from the
@@ -98,3 +100,18 @@ nice -n 5 "$PY" -m applefit train fit --task segment --data datasets/seg_abcde.y
 "$PY" -m applefit train export runs/train/apple_pose_ft/weights/best.pt --imgsz 320 --to applefit/models/apple_pose.onnx
 "$PY" -m applefit train eval --root "$T" --seg runs/train/apple_seg_ft3/weights/best.pt \
     --pose runs/train/apple_pose_ft/weights/best.pt --seg-imgsz 416 --pose-imgsz 320
+# 9. the top-down keypoint model (plain torch, no ultralytics): crops of 8,000 + 300 frames, 24 epochs from scratch,
+#    then 36 more on both crop sets from that checkpoint; the shipped applefit/models/apple_keypoints.onnx is the
+#    second run's, its state dict applefit/training/checkpoints/apple_keypoints.pt (the next run's --resume).
+K=datasets/keypoints
+[ -f "$K/val.npz" ] || nice -n 5 "$PY" -m applefit train keypoint-data --out "$K/val.npz" --split val --frames 300 --jobs 2
+[ -f "$K/train.npz" ] || nice -n 5 "$PY" -m applefit train keypoint-data --out "$K/train.npz" --frames 4000 --jobs 2
+[ -f "$K/train2.npz" ] || nice -n 5 "$PY" -m applefit train keypoint-data --out "$K/train2.npz" --frames 4000 \
+    --seed-offset 14000 --jobs 2
+nice -n 5 "$PY" -m applefit train keypoints --data "$K/train.npz" --val "$K/val.npz" \
+    --out runs/keypoints/stage1/apple_keypoints.onnx --epochs 24 --batch 256 --lr 3e-3
+nice -n 5 "$PY" -m applefit train keypoints --data "$K/train.npz" "$K/train2.npz" --val "$K/val.npz" \
+    --out runs/keypoints/stage2/apple_keypoints.onnx --epochs 36 --batch 256 --lr 2e-3 \
+    --resume runs/keypoints/stage1/apple_keypoints.pt
+cp runs/keypoints/stage2/apple_keypoints.onnx applefit/models/apple_keypoints.onnx
+cp runs/keypoints/stage2/apple_keypoints.pt applefit/training/checkpoints/apple_keypoints.pt

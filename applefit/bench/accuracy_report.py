@@ -133,6 +133,13 @@ def _axis(inside: Sequence[Sample]) -> dict[str, dict[str, dict[str, float]]]:
                             if lo <= s.gt.center[2] < hi and _est(s).axis_status in statuses], dtype=float)
             ang = ang[np.isfinite(ang)]
             cell[str(name)] = {"n": int(ang.size), "median_deg": _pct(ang, 50), "p90_deg": _pct(ang, 90)}
+        # By the truth instead of the estimate: apples whose stem is visible, whatever keypoints were
+        # reported (an apple without an axis counts in n_truth, not in the angles).
+        truly = [s for s in inside if lo <= s.gt.center[2] < hi and s.gt.keypoints[0, 2] > 0]
+        ang = np.array([_angle_deg(_est(s).axis, s.gt.axis) for s in truly], dtype=float)
+        ang = ang[np.isfinite(ang)]
+        cell["stem visible (truth)"] = {"n": int(ang.size), "n_truth": len(truly), "median_deg": _pct(ang, 50),
+                                        "p90_deg": _pct(ang, 90)}
     return out
 
 
@@ -280,9 +287,11 @@ def print_full(rep: dict[str, Any], *, min_visible: float) -> None:
                        [[label, c["n"], c["mean_change_mm"], c["mean_abs_change_mm"], c["mean_change_pct"],
                          c["mean_z_m"]] for label, c in rep["perspective"].items()]))
     print("\n## 3D axis angular error, degrees, by keypoint visibility (target: stem visible, up to 1.0 m)")
-    print(format_table(["distance", "keypoints", "n", "median deg", "p90 deg"],
-                       [[rng, kind, c["n"], c["median_deg"], c["p90_deg"]]
+    print(format_table(["distance", "keypoints", "n", "of", "median deg", "p90 deg"],
+                       [[rng, kind, c["n"], c.get("n_truth", ""), c["median_deg"], c["p90_deg"]]
                         for rng, kinds in rep["axis"].items() for kind, c in kinds.items()]))
+    print('("keypoints": what the estimate reports; "stem visible (truth)": the apples whose stem is truly visible, '
+          '"of" their number, n those with an axis)')
     _print_tail(rep)
 
 

@@ -172,7 +172,7 @@ class Detector:
         return cls(seg, pose, keypoint_model=keypoints, config=cfg)
 
     def detect(self, rgb: np.ndarray) -> AppleDetections:
-        """Run both models on ``rgb`` ((H, W, 3) uint8 in ``config.channels`` order) and match them per mask.
+        """Masks and keypoints of the apples in ``rgb`` ((H, W, 3) uint8 in ``config.channels`` order).
 
         An image much larger than the model input is also cut into windows (``config.tiles``);
         then ``pose`` holds every window's pose detections in image pixels, and ``pose_index``
@@ -208,7 +208,7 @@ class Detector:
         return [whole, *tile_windows(width, height, grid, overlap=c.tile_overlap)]
 
     def _detect_window(self, rgb: np.ndarray) -> AppleDetections:
-        """Both models on one image (or window), matched per mask."""
+        """The segmentation model (and the pose model, matched per mask) on one image or window."""
         c = self.config
         rect = c.letterbox == "auto"  # the config decides, also for models built outside from_config
         pose_model = self.pose_model
