@@ -59,7 +59,7 @@ tracker:
   velocity_alpha: 0.5          # smoothing of the per-track velocity (camera motion)
 
 detect:
-  # applefit.detect.DetectConfig: YOLO segmentation + pose on onnxruntime (Pipeline)
+  # applefit.detect.DetectConfig: YOLO segmentation + keypoints on onnxruntime (Pipeline)
   seg_model: ""                # ONNX file ("" = bundled applefit/models/apple_seg.onnx); relative to this file
   pose_model: ""               # ONNX file ("" = bundled applefit/models/apple_pose.onnx)
   keypoint_model: ""           # ONNX file ("" = bundled applefit/models/apple_keypoints.onnx, top-down on each apple)
@@ -80,6 +80,6 @@ detect:
   threads: 0                   # onnxruntime threads per model (0 = all cores)
   mask_edge_sigma_px: 3.0      # outline error of model masks, px (replaces geometry.mask_edge_sigma_px for them)
   tiles: auto                  # large images: auto = also run on overlapping windows when the image side is over
-                               # tile_max_scale x the model input (never at 640x480 or 848x480), off, or COLSxROWS
+                               # tile_max_scale x the model input (at 416 px never 640x480, 848x480), off, COLSxROWS
   tile_max_scale: 2.5          # auto: each window shrunk at most this many times to the model input
   tile_overlap: 0.2            # share of a window that neighbouring windows share
