@@ -188,8 +188,7 @@ class Detector:
             found = _merge_windows(parts, windows, rgb.shape[:2])
         if self.keypoint_model is not None:
             kp = self.keypoint_model.predict(rgb, found.masks, channels=self.config.channels)
-            kp[..., 2] = np.where(kp[..., 2] >= self.config.kpt_conf, kp[..., 2], 0.0)
-            found.keypoints = kp
+            found.keypoints = self._visible_only(kp)
         return found
 
     def windows(self, width: int, height: int) -> list[Window]:
@@ -245,9 +244,13 @@ class Detector:
         if kp.shape[1] != 3:
             raise InputError(f"the pose model has {kp.shape[1]} keypoints; applefit needs 3 (stem, base_left, "
                              "base_right)")
-        kp[..., 2] = np.where(kp[..., 2] >= self.config.kpt_conf, kp[..., 2], 0.0)
-        out[matched] = kp
+        out[matched] = self._visible_only(kp)
         return out
+
+    def _visible_only(self, keypoints: np.ndarray) -> np.ndarray:
+        """``keypoints`` (N, K, 3) with confidences under ``kpt_conf`` set to 0 (not visible)."""
+        keypoints[..., 2] = np.where(keypoints[..., 2] >= self.config.kpt_conf, keypoints[..., 2], 0.0)
+        return keypoints
 
 
 def _merge_windows(parts: list[AppleDetections], windows: list[Window], shape: tuple[int, int]) -> AppleDetections:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from applefit.detect.decode import mask_boxes
 from applefit.errors import ConfigError
 
 #: A detection whose mask comes this close (px) to an inner window edge is cut by the window.
@@ -100,20 +101,21 @@ def window_masks(window: int, origin: tuple[int, int], masks: np.ndarray, scores
     ``inner``: whether the window's left, top, right and bottom edges lie inside the image
     (a mask touching the image's own border is kept: no other window sees more of it).
     """
-    out: list[WindowMask] = []
     h, w = masks.shape[1:]
-    for i, mask in enumerate(masks):
-        cols = np.flatnonzero(mask.any(axis=0))
-        rows = np.flatnonzero(mask.any(axis=1))
-        if cols.size == 0:
-            continue
-        c0, c1, r0, r1 = int(cols[0]), int(cols[-1]) + 1, int(rows[0]), int(rows[-1]) + 1
-        cut = ((inner[0] and c0 < EDGE_PX) or (inner[1] and r0 < EDGE_PX)
-               or (inner[2] and c1 > w - EDGE_PX) or (inner[3] and r1 > h - EDGE_PX))
-        if not cut:
-            out.append(WindowMask(window, i, float(scores[i]), origin[0] + c0, origin[1] + r0,
-                                  np.ascontiguousarray(mask[r0:r1, c0:c1])))
-    return out
+    boxes = mask_boxes(masks).astype(int)  # each mask's pixels: x0, y0, x1, y1 (x1, y1 exclusive)
+    left, top, right, bottom = boxes.T
+    cut = right <= left  # an empty mask
+    if inner[0]:
+        cut |= left < EDGE_PX
+    if inner[1]:
+        cut |= top < EDGE_PX
+    if inner[2]:
+        cut |= right > w - EDGE_PX
+    if inner[3]:
+        cut |= bottom > h - EDGE_PX
+    return [WindowMask(window, int(i), float(scores[i]), origin[0] + x0, origin[1] + y0,
+                       np.ascontiguousarray(masks[i, y0:y1, x0:x1]))
+            for i, (x0, y0, x1, y1) in zip(np.flatnonzero(~cut), boxes[~cut], strict=True)]
 
 
 def _overlap_share(a: WindowMask, b: WindowMask) -> float:
