@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Threshold sweeps of the detection models on held-out synthetic frames (seeds 200000+), for the model card.
 
-1. segmentation recall / precision of apples >= 30 % visible against the score threshold (200 frames);
+1. segmentation recall / precision of apples >= 30 % visible against the score threshold (200 frames), and of
+   the pipeline's detections at the defaults (verifier, duplicates dropped: what Pipeline.detect gives);
 2. keypoint confidence as a visibility test: medians, precision / recall per threshold, AUC (100 frames);
 3. the 3D axis from the model's keypoints against ``detect.kpt_conf`` (80 frames, apples 0.3-1.0 m,
    at least 50 % visible, found with mask IoU >= 0.5).
@@ -20,7 +21,7 @@ import numpy as np
 from scipy.stats import mannwhitneyu
 
 from applefit.detect import BUNDLED_KEYPOINTS, BUNDLED_SEG, Detections, mask_boxes
-from applefit.pipeline import Pipeline
+from applefit.pipeline import Pipeline, RGBDFrame
 from applefit.synth import Frame, render_frame
 from applefit.training.evaluate import RecallStats, greedy_match, mask_iou, matched_keypoints, whole_visible
 from applefit.training.labels import keep_instances, visible_in_image
@@ -33,9 +34,13 @@ AXIS_KPT_THRESHOLDS = (0.3, 0.4, 0.45, 0.5, 0.6)
 
 def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int = 100) -> None:
     stats = {c: RecallStats() for c in SCORE_THRESHOLDS}
+    full = RecallStats()
     rows = []
     for i in range(n_frames):
         f = render_frame(TEST_SEED + i)
+        found = pipe.detect(RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics))
+        full.add(Detections(boxes=found.boxes, scores=found.scores, classes=np.zeros(len(found), np.int64),
+                            masks=found.masks), f.masks, whole_visible(f))
         vis = np.array([a.visible_fraction for a in f.apples])
         det = pipe.detector.seg_model.predict(f.rgb, conf=min(SCORE_THRESHOLDS))
         if det.masks is None:
@@ -55,6 +60,10 @@ def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int
     for c, st in stats.items():
         print(f"conf {c}: box recall {st.box_recall:.3f} mask recall {st.mask_recall:.3f} "
               f"precision {st.precision:.3f} n {st.n_truth}")
+    print(f"pipeline detections (conf {pipe.detector.config.conf}, verifier "
+          f"{'on' if pipe.detector.verify_model is not None else 'off'}, duplicates dropped): box recall "
+          f"{full.box_recall:.3f} mask recall {full.mask_recall:.3f} precision {full.precision:.3f} "
+          f"({full.false_positives} of {full.n_detections} on no apple's box) n {full.n_truth}")
     a = np.concatenate(rows)
     visible, conf = a[:, 1] > 0, a[:, 2]
     print(f"keypoints {len(a)}, visible fraction {visible.mean():.3f}")
@@ -123,14 +132,18 @@ def main() -> None:
     ap.add_argument("--seg", type=Path, default=BUNDLED_SEG)
     ap.add_argument("--pose", type=Path, default=None, help="an ultralytics pose model (default: the keypoint model)")
     ap.add_argument("--keypoint-model", type=Path, default=BUNDLED_KEYPOINTS)
+    ap.add_argument("--verify", choices=("on", "off"), default="on", help="the apple verifier (default on)")
+    ap.add_argument("--no-axis", action="store_true", help="skip the 3D axis sweep (3.)")
     args = ap.parse_args()
     if args.pose is not None:
-        pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), pose_model=str(args.pose.resolve()))
+        pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), pose_model=str(args.pose.resolve()),
+                                    verify=args.verify)
     else:
-        pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()),
+        pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), verify=args.verify,
                                     keypoint_model=str(args.keypoint_model.resolve()))
     recall_and_keypoints(pipe)
-    axis_against_kpt_conf(pipe)
+    if not args.no_axis:
+        axis_against_kpt_conf(pipe)
 
 
 if __name__ == "__main__":

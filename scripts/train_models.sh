@@ -15,6 +15,9 @@
 #   8. held-out evaluation on set T (ultralytics val + applefit's COCO-style AP and recall, ONNX)
 #   9. the top-down keypoint model on apple crops (applefit train keypoint-data / keypoints; the next run resumes
 #      from applefit/training/checkpoints/apple_keypoints.pt with --resume)
+#  10. the apple verifier on the crops of the segmentation model's own detections (applefit train verify-data /
+#      verify; the next run resumes from applefit/training/checkpoints/apple_verify.pt with --resume). Retrain it
+#      whenever the segmentation model changes: it learns that model's mistakes.
 #
 # The shipped ONNX files are segmentation stage 4 (apple_seg_ft3, step 7) and pose stage 2 (apple_pose_ft,
 # step 6). Their .pt weights were lost (runs/ is not kept); scripts/recover_checkpoints.py rebuilt them from the
@@ -115,3 +118,13 @@ nice -n 5 "$PY" -m applefit train keypoints --data "$K/train.npz" "$K/train2.npz
     --resume runs/keypoints/stage1/apple_keypoints.pt
 cp runs/keypoints/stage2/apple_keypoints.onnx applefit/models/apple_keypoints.onnx
 cp runs/keypoints/stage2/apple_keypoints.pt applefit/training/checkpoints/apple_keypoints.pt
+# 10. the apple verifier (plain torch): the bundled segmentation model's detections (score >= 0.05) on 5,000 + 400
+#     fresh frames, labelled one apple / not one apple against the truth; 12 epochs from scratch. The shipped
+#     applefit/models/apple_verify.onnx is this run's, its state dict applefit/training/checkpoints/apple_verify.pt.
+V=datasets/verify/v2
+[ -f "$V/val.npz" ] || nice -n 5 "$PY" -m applefit train verify-data --out "$V/val.npz" --split val --frames 400 --jobs 2
+[ -f "$V/train.npz" ] || nice -n 5 "$PY" -m applefit train verify-data --out "$V/train.npz" --frames 5000 --jobs 2
+nice -n 5 "$PY" -m applefit train verify --data "$V/train.npz" --val "$V/val.npz" \
+    --out runs/verify/v2/apple_verify.onnx --epochs 12
+cp runs/verify/v2/apple_verify.onnx applefit/models/apple_verify.onnx
+cp runs/verify/v2/apple_verify.pt applefit/training/checkpoints/apple_verify.pt

@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from applefit.detect import BUNDLED_KEYPOINTS, BUNDLED_POSE, BUNDLED_SEG
+from applefit.detect import BUNDLED_KEYPOINTS, BUNDLED_POSE, BUNDLED_SEG, BUNDLED_VERIFY
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO_ROOT = TESTS_DIR.parent
@@ -22,7 +22,7 @@ ROSBAG2_FIXTURES = FIXTURES / "rosbag2"
 #: without it skips the tests that need it.
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
 
-BUNDLED_MODELS = BUNDLED_SEG.is_file() and BUNDLED_POSE.is_file() and BUNDLED_KEYPOINTS.is_file()
+BUNDLED_MODELS = all(p.is_file() for p in (BUNDLED_SEG, BUNDLED_POSE, BUNDLED_KEYPOINTS, BUNDLED_VERIFY))
 
 
 # -- ROS 2 processes on loopback ------------------------------------------------------------------

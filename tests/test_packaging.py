@@ -86,7 +86,7 @@ def test_the_wheel_carries_parameters_models_messages_and_types(wheel: Path) -> 
             source = REPO_ROOT / "ros" / "applefit_msgs" / "msg" / f"{name}.msg"
             assert z.read(f"applefit/msg/{name}.msg") == source.read_bytes()
     assert {"applefit/models/apple_seg.onnx", "applefit/models/apple_pose.onnx", "applefit/models/apple_keypoints.onnx",
-            "applefit/py.typed"} <= names
+            "applefit/models/apple_verify.onnx", "applefit/py.typed"} <= names
     assert not any(n.startswith("tests/") for n in names)
 
 

@@ -6,7 +6,8 @@ Times, in ms per 640x480 frame (median over ``--repeat`` runs after a warm-up):
   320 px models by default; pass e.g. ``--seg runs/export/apple_seg_640.onnx`` for 640 px);
 * preprocessing (letterbox + tensor) and post-processing alone (NMS, masks, keypoints,
   matching), on typical frames and on a frame with >= 20 apples in view;
-* the keypoint model on one frame's apples (crops, then one batched ``session.run``);
+* the keypoint model and the apple verifier on one frame's apples (crops, then one batched
+  ``session.run``);
 * the full detection (``Detector.detect``: segmentation, decoding, keypoints; also with the
   pose model instead of the keypoint model, in its own thread and after the segmentation) and the whole
   per-frame chain with the geometry (``Pipeline.process``: what the demo, ``applefit run``
@@ -15,8 +16,9 @@ Times, in ms per 640x480 frame (median over ``--repeat`` runs after a warm-up):
 ``--vs-ultralytics`` instead compares the whole chain with ultralytics ``predict`` plus the
 thesis's per-apple step on the same frames (:mod:`applefit.bench.vs_ultralytics`).
 
-``--recall N`` also reports box/mask recall of the segmentation model on N held-out
-synthetic frames (apples >= 30 % visible).
+``--recall N`` also reports box/mask recall and precision on N held-out synthetic frames
+(apples >= 30 % visible): of the segmentation model alone, and of the full detection with
+the verifier.
 """
 
 from __future__ import annotations
@@ -38,10 +40,12 @@ from applefit.detect import (
     BUNDLED_KEYPOINTS,
     BUNDLED_POSE,
     BUNDLED_SEG,
+    BUNDLED_VERIFY,
     DetectConfig,
     Detector,
     KeypointModel,
     Letterbox,
+    VerifyModel,
     YoloModel,
 )
 from applefit.detect.keypoints import crop_inputs, crop_windows
@@ -61,6 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "applefit's chain then takes its keypoints from it)")
     parser.add_argument("--keypoint-model", type=Path, default=None,
                         help="top-down keypoint ONNX model (default: bundled)")
+    parser.add_argument("--verify-model", type=Path, default=None,
+                        help="apple verifier ONNX model (default: bundled with the bundled segmentation model)")
+    parser.add_argument("--no-verify", action="store_true", help="time the chain without the apple verifier")
     parser.add_argument("--imgsz", type=int, action="append", default=None,
                         help="input size(s) for dynamic-shape models (default 640 and 320)")
     parser.add_argument("--frames", type=int, default=4, help="synthetic frames to cycle through (default 4)")
@@ -118,6 +125,15 @@ def _postprocess(seg: YoloModel, pose: YoloModel, cfg: DetectConfig, seg_raw: tu
     return len(ds)
 
 
+def _verify_path(args: argparse.Namespace, seg_path: Path) -> Path | None:
+    """The verifier to time: ``--verify-model``, else the bundled one with the bundled segmentation model."""
+    if args.no_verify:
+        return None
+    if args.verify_model is not None:
+        return Path(args.verify_model)
+    return BUNDLED_VERIFY if Path(seg_path).resolve() == BUNDLED_SEG.resolve() else None
+
+
 def run(args: argparse.Namespace) -> int:
     seg_paths = args.seg or [BUNDLED_SEG]
     pose_paths = args.pose or [BUNDLED_POSE]
@@ -126,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
 
         result = compare(_frames(max(1, args.frames)), repeat=args.repeat, threads=args.threads,
                          seg_path=seg_paths[0], pose_path=pose_paths[0],
-                         keypoint_path=None if args.pose else (args.keypoint_model or BUNDLED_KEYPOINTS))
+                         keypoint_path=None if args.pose else (args.keypoint_model or BUNDLED_KEYPOINTS),
+                         verify_path=_verify_path(args, seg_paths[0]))
         print_comparison(result)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -163,19 +180,26 @@ def run(args: argparse.Namespace) -> int:
     seg = YoloModel(seg_paths[0], task="segment", threads=args.threads)
     pose = YoloModel(pose_paths[0], task="pose", threads=args.threads)
     keypoints = KeypointModel(args.keypoint_model or BUNDLED_KEYPOINTS, threads=args.threads)
-    detector = Detector(seg, keypoint_model=keypoints, config=cfg)
-    pose_detector = Detector(seg, pose, config=cfg)
+    verify_path = _verify_path(args, seg_paths[0])
+    verify = VerifyModel(verify_path, threads=args.threads) if verify_path is not None else None
+    detector = Detector(seg, keypoint_model=keypoints, verify_model=verify, config=cfg)
+    pose_detector = Detector(seg, pose, verify_model=verify, config=cfg)
     pipe = Pipeline(detector)
 
     masks = detector.detect(frames[0].rgb).masks
-    windows = crop_windows(masks, margin=keypoints.margin)
-    crops = crop_inputs(frames[0].rgb, masks, windows, size=keypoints.crop_px)
-    crop_ms = _median_ms(partial(crop_inputs, frames[0].rgb, masks, windows, size=keypoints.crop_px), args.repeat)
-    kp_net = _median_ms(partial(keypoints.session.run, None, {keypoints.session.get_inputs()[0].name: crops}),
-                        args.repeat)
-    print(f"\nkeypoint model {str(keypoints.path)[-42:]}, {len(masks)} apples of a typical frame: "
-          f"crops {crop_ms:.2f} ms, network {kp_net:.2f} ms")
-    out["keypoints"] = {"path": str(keypoints.path), "apples": len(masks), "crop_ms": crop_ms, "network_ms": kp_net}
+    print()
+    for name, crop_model in (("keypoints", keypoints), ("verify", verify)):
+        if crop_model is None:
+            continue
+        windows = crop_windows(masks, margin=crop_model.margin)
+        crops = crop_inputs(frames[0].rgb, masks, windows, size=crop_model.crop_px)
+        crop_ms = _median_ms(partial(crop_inputs, frames[0].rgb, masks, windows, size=crop_model.crop_px),
+                             args.repeat)
+        net_ms = _median_ms(partial(crop_model.session.run, None, {crop_model.session.get_inputs()[0].name: crops}),
+                            args.repeat)
+        print(f"{type(crop_model).__name__} {str(crop_model.path)[-42:]}, {len(masks)} apples of a typical frame: "
+              f"crops {crop_ms:.2f} ms, network {net_ms:.2f} ms")
+        out[name] = {"path": str(crop_model.path), "apples": len(masks), "crop_ms": crop_ms, "network_ms": net_ms}
 
     crowded, _ = _crowded_frame(seg)
     print(f"\npost-processing alone (decode both models + matching), {seg.info.imgsz[1]} px models:")
@@ -189,7 +213,8 @@ def run(args: argparse.Namespace) -> int:
     print("\nfull detection per 640x480 frame (Detector.detect: preprocessing, networks, decoding, keypoints):")
     detect_frames = itertools.cycle(frames)
     det_ms = _median_ms(lambda: detector.detect(next(detect_frames).rgb), args.repeat)
-    print(f"  {det_ms:.1f} ms with the keypoint model (the default; target <= 150 ms)")
+    print(f"  {det_ms:.1f} ms with the keypoint model{' and the verifier' if verify else ''} "
+          "(the default; target <= 150 ms)")
     pose_ms = _median_ms(lambda: pose_detector.detect(next(detect_frames).rgb), args.repeat)
     print(f"  {pose_ms:.1f} ms with the pose model instead (detect.keypoints: pose), in its own thread")
     # The pose model's own thread (detect.parallel_models) against one model after the other.
@@ -215,12 +240,16 @@ def run(args: argparse.Namespace) -> int:
         from applefit.synth import render_frame
         from applefit.training.evaluate import evaluate_frames
 
-        stats = evaluate_frames(seg, (render_frame(200_000 + k) for k in range(args.recall)))
-        print(f"\nrecall on {args.recall} held-out frames (seeds 200000+), apples >= 30 % visible: "
-              f"box {stats.box_recall:.3f}, mask {stats.mask_recall:.3f} of {stats.n_truth}; "
-              f"precision {stats.precision:.3f}")
-        out["recall"] = {"frames": args.recall, "n_truth": stats.n_truth, "box": stats.box_recall,
-                         "mask": stats.mask_recall, "precision": stats.precision}
+        held_out = [render_frame(200_000 + k) for k in range(args.recall)]
+        print(f"\nrecall and precision on {args.recall} held-out frames (seeds 200000+), apples >= 30 % visible:")
+        out["recall"] = {}
+        for name, model in (("segmentation model", seg), ("full detection", detector)):
+            stats = evaluate_frames(model, held_out)
+            print(f"  {name:18s} box recall {stats.box_recall:.3f}, mask recall {stats.mask_recall:.3f} of "
+                  f"{stats.n_truth}; precision {stats.precision:.3f} ({stats.false_positives} of "
+                  f"{stats.n_detections} detections on no apple)")
+            out["recall"][name] = {"frames": args.recall, "n_truth": stats.n_truth, "box": stats.box_recall,
+                                   "mask": stats.mask_recall, "precision": stats.precision}
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1))

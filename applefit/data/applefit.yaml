@@ -83,3 +83,7 @@ detect:
                                # tile_max_scale x the model input (at 416 px never 640x480, 848x480), off, COLSxROWS
   tile_max_scale: 2.5          # auto: each window shrunk at most this many times to the model input
   tile_overlap: 0.2            # share of a window that neighbouring windows share
+  verify: auto                 # apple verifier on each mask's crop, drops leaves and background: auto = on with the
+                               # bundled segmentation model (trained on its mistakes), off with one's own; on, off
+  verify_model: ""             # ONNX file ("" = bundled applefit/models/apple_verify.onnx)
+  verify_min: 0.05             # detections the verifier gives a lower apple probability are dropped

@@ -9,7 +9,9 @@ Quick use::
 Keypoints come from the top-down keypoint model on each apple's crop
 (:mod:`applefit.detect.keypoints`), or from an ultralytics pose model of one's own
 (``detect.pose_model``); images much larger than the model input are also cut into
-overlapping windows (:mod:`applefit.detect.tiles`).
+overlapping windows (:mod:`applefit.detect.tiles`); with the bundled segmentation model an
+apple verifier takes a second look at each mask's crop and drops leaves and background
+(:mod:`applefit.detect.verify`).
 
 Detection only: measuring the detected apples is :func:`applefit.estimate_apples`, and
 :class:`applefit.pipeline.Pipeline` runs both on a frame (it used to be
@@ -24,6 +26,7 @@ from applefit.detect.detector import (
     BUNDLED_KEYPOINTS,
     BUNDLED_POSE,
     BUNDLED_SEG,
+    BUNDLED_VERIFY,
     AppleDetections,
     DetectConfig,
     Detector,
@@ -33,11 +36,13 @@ from applefit.detect.keypoints import KeypointModel
 from applefit.detect.match import match_pose_to_masks
 from applefit.detect.model import ModelInfo, YoloModel
 from applefit.detect.preprocess import Letterbox
+from applefit.detect.verify import VerifyModel
 
 __all__ = [
     "BUNDLED_KEYPOINTS",
     "BUNDLED_POSE",
     "BUNDLED_SEG",
+    "BUNDLED_VERIFY",
     "AppleDetections",
     "DetectConfig",
     "Detections",
@@ -45,6 +50,7 @@ __all__ = [
     "KeypointModel",
     "Letterbox",
     "ModelInfo",
+    "VerifyModel",
     "YoloModel",
     "box_iou",
     "load_detect_config",

@@ -22,6 +22,7 @@ from applefit.detect.match import match_pose_to_masks
 from applefit.detect.model import YoloModel
 from applefit.detect.preprocess import CHANNEL_ORDERS, LETTERBOX_MODES, check_image
 from applefit.detect.tiles import Window, auto_grid, merge_window_masks, parse_tiles, paste, tile_windows, window_masks
+from applefit.detect.verify import VerifyModel
 from applefit.errors import ConfigError, InputError
 
 #: The bundled demo models (trained on applefit.synth scenes; see MODEL_CARD.md there).
@@ -29,8 +30,11 @@ MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 BUNDLED_SEG = MODELS_DIR / "apple_seg.onnx"
 BUNDLED_POSE = MODELS_DIR / "apple_pose.onnx"
 BUNDLED_KEYPOINTS = MODELS_DIR / "apple_keypoints.onnx"
+BUNDLED_VERIFY = MODELS_DIR / "apple_verify.onnx"
 #: Where the keypoints come from (``detect.keypoints``).
 KEYPOINT_SOURCES = ("auto", "crop", "pose")
+#: Whether the apple verifier runs (``detect.verify``).
+VERIFY_MODES = ("auto", "on", "off")
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,6 +93,13 @@ class DetectConfig:
     tiles: str = "auto"
     tile_max_scale: float = 2.5
     tile_overlap: float = 0.2
+    # The apple verifier (applefit.detect.verify): a second network looks at each mask's full-resolution
+    # crop, and detections it gives a probability under verify_min of being an apple are dropped.
+    # "auto" = on with the bundled segmentation model (the verifier was trained on that model's
+    # mistakes), off with one's own; "on" / "off". verify_model "" = the bundled verifier.
+    verify: str = "auto"
+    verify_model: str = ""
+    verify_min: float = 0.05
 
     def __post_init__(self) -> None:
         parse_tiles(self.tiles)
@@ -101,7 +112,9 @@ class DetectConfig:
             raise ConfigError(f"detect.channels must be one of {CHANNEL_ORDERS}, got {self.channels!r}")
         if self.letterbox not in LETTERBOX_MODES:
             raise ConfigError(f"detect.letterbox must be one of {LETTERBOX_MODES}, got {self.letterbox!r}")
-        for name in ("conf", "iou", "pose_conf", "kpt_conf", "match_min_iou"):
+        if self.verify not in VERIFY_MODES:
+            raise ConfigError(f"detect.verify must be one of {VERIFY_MODES}, got {self.verify!r}")
+        for name in ("conf", "iou", "pose_conf", "kpt_conf", "match_min_iou", "verify_min"):
             if not 0.0 <= float(getattr(self, name)) <= 1.0:
                 raise ConfigError(f"detect.{name} must be in [0, 1], got {getattr(self, name)}")
         if self.imgsz < 0 or self.max_det < 1 or self.threads < 0 or self.match_near_px < 0:
@@ -115,8 +128,10 @@ class AppleDetections:
     ``masks`` (N, H, W) bool; ``boxes`` (N, 4) xyxy pixels; ``scores`` (N,) segmentation
     scores; ``keypoints`` (N, 3, 3) u, v, confidence (rows stem, base_left, base_right; all
     zero where no pose detection matched, confidence 0 where a keypoint is below
-    ``kpt_conf``); ``pose_index`` (N,) the matched pose detection (-1: none). ``segmentation``
-    and ``pose`` are the raw decoded outputs of the two models.
+    ``kpt_conf``); ``pose_index`` (N,) the matched pose detection (-1: none); ``apple_prob``
+    (N,) the verifier's probability that each is an apple (NaN without a verifier).
+    ``segmentation`` and ``pose`` are the raw decoded outputs of the two models (detections the
+    verifier dropped included).
     """
 
     masks: np.ndarray
@@ -124,6 +139,7 @@ class AppleDetections:
     scores: np.ndarray
     keypoints: np.ndarray
     pose_index: np.ndarray
+    apple_prob: np.ndarray | None = None
     segmentation: Detections | None = None
     pose: Detections | None = None
 
@@ -138,7 +154,8 @@ class Detector:
     """
 
     def __init__(self, seg_model: YoloModel, pose_model: YoloModel | None = None, *,
-                 keypoint_model: KeypointModel | None = None, config: DetectConfig | None = None) -> None:
+                 keypoint_model: KeypointModel | None = None, verify_model: VerifyModel | None = None,
+                 config: DetectConfig | None = None) -> None:
         if seg_model.task != "segment":
             raise InputError(f"seg_model must be a segment model, got {seg_model.task!r}")
         if pose_model is not None and pose_model.task != "pose":
@@ -148,6 +165,7 @@ class Detector:
         self.seg_model = seg_model
         self.pose_model = pose_model
         self.keypoint_model = keypoint_model
+        self.verify_model = verify_model
         self.config = config if config is not None else DetectConfig()
         self._pose_thread: ThreadPoolExecutor | None = None
 
@@ -169,7 +187,10 @@ class Detector:
                              threads=cfg.threads, letterbox=cfg.letterbox)
         elif cfg.use_pose:
             keypoints = KeypointModel(_model_path(cfg.keypoint_model, BUNDLED_KEYPOINTS, base), threads=cfg.threads)
-        return cls(seg, pose, keypoint_model=keypoints, config=cfg)
+        verify = None
+        if cfg.verify == "on" or (cfg.verify == "auto" and not cfg.seg_model):
+            verify = VerifyModel(_model_path(cfg.verify_model, BUNDLED_VERIFY, base), threads=cfg.threads)
+        return cls(seg, pose, keypoint_model=keypoints, verify_model=verify, config=cfg)
 
     def detect(self, rgb: np.ndarray) -> AppleDetections:
         """Masks and keypoints of the apples in ``rgb`` ((H, W, 3) uint8 in ``config.channels`` order).
@@ -186,10 +207,21 @@ class Detector:
         else:
             parts = [self._detect_window(np.ascontiguousarray(rgb[y0:y1, x0:x1])) for x0, y0, x1, y1 in windows]
             found = _merge_windows(parts, windows, rgb.shape[:2])
+        if self.verify_model is not None:
+            found = self._verified(rgb, found)
         if self.keypoint_model is not None:
             kp = self.keypoint_model.predict(rgb, found.masks, channels=self.config.channels)
             found.keypoints = self._visible_only(kp)
         return found
+
+    def _verified(self, rgb: np.ndarray, found: AppleDetections) -> AppleDetections:
+        """``found`` without the detections the verifier does not believe are apples."""
+        assert self.verify_model is not None
+        prob = self.verify_model.predict(rgb, found.masks, channels=self.config.channels)
+        keep = prob >= self.config.verify_min
+        return dataclasses.replace(found, masks=found.masks[keep], boxes=found.boxes[keep], scores=found.scores[keep],
+                                   keypoints=found.keypoints[keep], pose_index=found.pose_index[keep],
+                                   apple_prob=prob[keep])
 
     def windows(self, width: int, height: int) -> list[Window]:
         """The windows :meth:`detect` runs the models on: the whole image first, then the tiles if any."""
@@ -320,5 +352,5 @@ def _model_path(value: str, default: Path, base: Path) -> Path:
     return p if p.is_absolute() else base / p
 
 
-__all__ = ["BUNDLED_KEYPOINTS", "BUNDLED_POSE", "BUNDLED_SEG", "KEYPOINT_SOURCES", "AppleDetections", "DetectConfig",
-           "Detector", "keypoint_source", "load_detect_config"]
+__all__ = ["BUNDLED_KEYPOINTS", "BUNDLED_POSE", "BUNDLED_SEG", "BUNDLED_VERIFY", "KEYPOINT_SOURCES", "VERIFY_MODES",
+           "AppleDetections", "DetectConfig", "Detector", "keypoint_source", "load_detect_config"]

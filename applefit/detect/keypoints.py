@@ -100,38 +100,59 @@ def crop_inputs(rgb: np.ndarray, masks: np.ndarray, windows: np.ndarray, *, size
     return out
 
 
-class KeypointModel:
-    """The top-down keypoint network (ONNX): masks of one image -> (N, 3, 3) keypoints u, v, visibility."""
+class CropModel:
+    """A network on each mask's crop (ONNX, :func:`crop_inputs`), opened once; the metadata ``task`` is checked.
+
+    The keypoint model and the apple verifier (:mod:`applefit.detect.verify`) are both one.
+    """
+
+    #: The metadata ``task`` a file must state, and what to say when it does not.
+    task = ""
+    wrong_task_hint = ""
 
     def __init__(self, path: str | Path, *, threads: int = 0, providers: list[str] | None = None) -> None:
         self.path = Path(path)
         self.session = _open_session(self.path, threads=threads, providers=providers)
         meta = dict(self.session.get_modelmeta().custom_metadata_map)
-        if meta.get("task") != "keypoints":
-            raise ModelError(f"{path} is not an applefit keypoint model (metadata task {meta.get('task')!r}, "
-                             "want 'keypoints'); an ultralytics pose model goes in detect.pose_model")
+        if meta.get("task") != self.task:
+            raise ModelError(f"{path} is not an applefit {self.task} model (metadata task {meta.get('task')!r}, "
+                             f"want {self.task!r}){self.wrong_task_hint}")
         self.crop_px = int(meta.get("crop_px", CROP_PX))
         self.margin = float(meta.get("margin", CROP_MARGIN))
         self._input = self.session.get_inputs()[0].name
 
     def __repr__(self) -> str:
-        return f"KeypointModel({str(self.path)!r}, crop_px={self.crop_px}, margin={self.margin})"
+        return f"{type(self).__name__}({str(self.path)!r}, crop_px={self.crop_px}, margin={self.margin})"
 
-    def predict(self, rgb: np.ndarray, masks: np.ndarray, *, channels: str = "rgb") -> np.ndarray:
-        """(N, 3, 3) keypoints of the apples ``masks`` (N, H, W) in ``rgb``: u, v (pixels), visibility in [0, 1]."""
+    def run(self, rgb: np.ndarray, masks: np.ndarray, *, channels: str = "rgb") -> tuple[np.ndarray, np.ndarray]:
+        """The network's first output on the crops of ``masks`` (N, H, W) in ``rgb``, and the (N, 3) windows."""
         check_image(rgb, name="rgb")
         masks = np.asarray(masks, dtype=bool)
         if masks.ndim != 3 or masks.shape[1:] != rgb.shape[:2]:
             raise InputError(f"masks must be (N, {rgb.shape[0]}, {rgb.shape[1]}), got {masks.shape}")
-        out = np.zeros((len(masks), 3, 3))
+        windows = crop_windows(masks, margin=self.margin) if len(masks) else np.zeros((0, 3))
         if not len(masks):
-            return out
-        windows = crop_windows(masks, margin=self.margin)
+            return np.zeros(0), windows
         crops = crop_inputs(rgb, masks, windows, size=self.crop_px, channels=channels)
-        raw = np.asarray(self.session.run(None, {self._input: crops})[0], dtype=float).reshape(len(masks), 3, 3)
+        return np.asarray(self.session.run(None, {self._input: crops})[0], dtype=float), windows
+
+
+class KeypointModel(CropModel):
+    """The top-down keypoint network (ONNX): masks of one image -> (N, 3, 3) keypoints u, v, visibility."""
+
+    task = "keypoints"
+    wrong_task_hint = "; an ultralytics pose model goes in detect.pose_model"
+
+    def predict(self, rgb: np.ndarray, masks: np.ndarray, *, channels: str = "rgb") -> np.ndarray:
+        """(N, 3, 3) keypoints of the apples ``masks`` (N, H, W) in ``rgb``: u, v (pixels), visibility in [0, 1]."""
+        raw, windows = self.run(rgb, masks, channels=channels)
+        out = np.zeros((len(windows), 3, 3))
+        if not len(windows):
+            return out
+        raw = raw.reshape(len(windows), 3, 3)
         out[..., :2] = to_image(raw[..., :2], windows)
         out[..., 2] = raw[..., 2]
         return out
 
 
-__all__ = ["CROP_MARGIN", "CROP_PX", "KeypointModel", "crop_inputs", "crop_windows", "to_crop", "to_image"]
+__all__ = ["CROP_MARGIN", "CROP_PX", "CropModel", "KeypointModel", "crop_inputs", "crop_windows", "to_crop", "to_image"]

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from applefit.detect.decode import Detections, box_iou, mask_boxes
+from applefit.detect.detector import Detector as AppleDetector
 from applefit.errors import InputError
 from applefit.training.labels import keep_instances, visible_in_image
 
@@ -101,12 +102,18 @@ class RecallStats:
         self.false_positives += int((loose < 0).sum())
 
 
-def evaluate_frames(model: Detector, frames: Iterable[Frame], *, min_visible: float = 0.3, conf: float = 0.25,
-                    iou: float = 0.7) -> RecallStats:
-    """Recall of ``model`` (a :class:`~applefit.detect.YoloModel`) on applefit.synth frames."""
+def evaluate_frames(model: Detector | AppleDetector, frames: Iterable[Frame], *, min_visible: float = 0.3,
+                    conf: float = 0.25, iou: float = 0.7) -> RecallStats:
+    """Recall of ``model`` on applefit.synth frames: a :class:`~applefit.detect.YoloModel` at ``conf`` and
+    ``iou``, or a whole :class:`applefit.detect.Detector` (its own thresholds, tiles, verifier)."""
     stats = RecallStats()
     for frame in frames:
-        det = model.predict(frame.rgb, channels="rgb", conf=conf, iou=iou)
+        if isinstance(model, AppleDetector):
+            found = model.detect(frame.rgb)
+            det = Detections(boxes=found.boxes, scores=found.scores, classes=np.zeros(len(found), np.int64),
+                             masks=found.masks)
+        else:
+            det = model.predict(frame.rgb, channels="rgb", conf=conf, iou=iou)
         stats.add(det, frame.masks, whole_visible(frame), min_visible=min_visible)
     return stats
 

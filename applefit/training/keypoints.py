@@ -99,22 +99,28 @@ def write_keypoint_data(path: Path, seeds: list[int], *, jobs: int = 1) -> int:
 # ----------------------------------------------------------------------------------------------- model
 
 
-def build_model(size: int = CROP_PX) -> Any:
-    """The network: a stride-2 stem, then 3 stride-2 stages of 3x3 convolutions (BatchNorm, ReLU), two linear layers."""
-    import torch
+def conv_stages(widths: list[tuple[int, int]]) -> Any:
+    """Stages of 3x3 convolutions (BatchNorm, ReLU): per (in, out) width one stride-2 and one stride-1 layer."""
     from torch import nn
 
     def block(cin: int, cout: int, stride: int) -> list[nn.Module]:
         return [nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
 
+    layers: list[nn.Module] = []
+    for cin, cout in widths:
+        layers += block(cin, cout, 2) + block(cout, cout, 1)
+    return nn.Sequential(*layers)
+
+
+def build_model(size: int = CROP_PX) -> Any:
+    """The network: a stride-2 stem, then 3 stride-2 stages of 3x3 convolutions (BatchNorm, ReLU), two linear layers."""
+    import torch
+    from torch import nn
+
     class KeypointNet(nn.Module):  # type: ignore[misc]
         def __init__(self) -> None:
             super().__init__()
-            widths = [(4, 16), (16, 32), (32, 64), (64, 128)]
-            layers: list[nn.Module] = []
-            for cin, cout in widths:
-                layers += block(cin, cout, 2) + block(cout, cout, 1)
-            self.features = nn.Sequential(*layers)
+            self.features = conv_stages([(4, 16), (16, 32), (32, 64), (64, 128)])
             cells = (size // 16) ** 2
             self.head = nn.Sequential(nn.Flatten(), nn.Linear(128 * cells, 192), nn.ReLU(inplace=True),
                                       nn.Linear(192, 9))
@@ -136,11 +142,18 @@ def _augment(x: Any, y: Any, gen: Any) -> tuple[Any, Any]:
     yf = y[:, [0, 2, 1]].clone()
     yf[..., 0] = 1.0 - yf[..., 0]
     y = torch.where(flip[:, None, None], yf, y)
+    return colour_jitter(x, gen), y
+
+
+def colour_jitter(x: Any, gen: Any) -> Any:
+    """A batch of crops (N, 4, S, S) with each crop's RGB gains and brightness jittered (the mask kept)."""
+    import torch
+
     n = x.shape[0]
     gain = 1.0 + 0.25 * (torch.rand(n, 3, 1, 1, generator=gen) - 0.5)
     bias = 0.12 * (torch.rand(n, 1, 1, 1, generator=gen) - 0.5)
     rgb = (x[:, :3] * gain + bias).clamp(0.0, 1.0)
-    return torch.cat([rgb, x[:, 3:]], dim=1), y
+    return torch.cat([rgb, x[:, 3:]], dim=1)
 
 
 def keypoint_loss(pred: Any, y: Any) -> Any:
@@ -224,17 +237,23 @@ def train_keypoints(train: Path | list[Path], val: Path, out: Path, *, epochs: i
 
 def export_keypoint_onnx(model: Any, out: Path, *, size: int = CROP_PX, margin: float = CROP_MARGIN) -> Path:
     """ONNX export (opset 17, dynamic batch) with the metadata :class:`~applefit.detect.KeypointModel` reads."""
+    return export_crop_onnx(model, out, output="keypoints", size=size,
+                            metadata={"task": "keypoints", "margin": str(margin),
+                                      "kpt_names": "stem,base_left,base_right"})
+
+
+def export_crop_onnx(model: Any, out: Path, *, output: str, size: int, metadata: dict[str, str]) -> Path:
+    """ONNX export of a crop network (opset 17, input ``crops``, dynamic batch) with ``metadata`` added."""
     import onnx
     import torch
 
     model.eval()
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.onnx.export(model, (torch.zeros(1, 4, size, size),), str(out), input_names=["crops"],
-                      output_names=["keypoints"], dynamic_axes={"crops": {0: "n"}, "keypoints": {0: "n"}},
+                      output_names=[output], dynamic_axes={"crops": {0: "n"}, output: {0: "n"}},
                       opset_version=17, dynamo=False)
     proto = onnx.load(str(out))
-    for key, value in {"task": "keypoints", "crop_px": str(size), "margin": str(margin),
-                       "kpt_names": "stem,base_left,base_right", "author": "applefit"}.items():
+    for key, value in {**metadata, "crop_px": str(size), "author": "applefit"}.items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save(proto, str(out))
@@ -279,5 +298,5 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["build_model", "export_keypoint_onnx", "frame_crops", "perturbed_mask", "train_keypoints",
-           "write_keypoint_data"]
+__all__ = ["build_model", "colour_jitter", "conv_stages", "export_crop_onnx", "export_keypoint_onnx",
+           "frame_crops", "perturbed_mask", "train_keypoints", "write_keypoint_data"]

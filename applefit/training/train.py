@@ -29,6 +29,7 @@ import numpy as np
 
 from applefit.errors import AppleFitError, InputError
 from applefit.training import keypoints as keypoint_training
+from applefit.training import verify as verify_training
 from applefit.training.labels import FLIP_IDX, KPT_SHAPE, LabelPolicy, keep_instances, pose_lines, segment_lines
 
 if TYPE_CHECKING:
@@ -111,6 +112,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e.set_defaults(_train_step=_run_export)
 
     keypoint_training.add_arguments(sub)
+    verify_training.add_arguments(sub)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -111,7 +111,7 @@ def test_keypoints_come_from_the_keypoint_model_unless_a_pose_model_is_named(tmp
     assert own.keypoint_model is None
     with pytest.raises(ConfigError, match="keypoints"):
         DetectConfig(keypoints="heatmap")
-    with pytest.raises(ModelError, match="not an applefit keypoint model"):
+    with pytest.raises(ModelError, match="not an applefit keypoints model"):
         Detector.from_config(keypoint_model=str(BUNDLED_POSE))
 
 
@@ -158,7 +158,7 @@ def test_the_pose_model_in_its_own_thread_gives_the_same_detections(pose_detecto
                                                                     held_out_frames: list[Frame]) -> None:
     detector = pose_detector
     assert detector.config.parallel_models  # the default
-    sequential = Detector(detector.seg_model, detector.pose_model,
+    sequential = Detector(detector.seg_model, detector.pose_model, verify_model=detector.verify_model,
                           config=DetectConfig(**{**dataclasses.asdict(detector.config), "parallel_models": False}))
     for f in held_out_frames[:4]:
         a, b = detector.detect(f.rgb), sequential.detect(f.rgb)
