@@ -20,8 +20,8 @@ Reported: the median ms per frame of each side and applefit's throughput relativ
 through the frames as ``applefit run`` processes a bag (the next frame's detection in a
 second thread while this frame's geometry runs; the ultralytics side one frame after the
 other, as the thesis's node does). The ROS node does not overlap them: it measures each
-frame as it arrives, for the lowest latency, so the first figure is the node's. Needs ``ultralytics`` (the train venv, ``.venv-train``);
-applefit itself never imports it.
+frame as it arrives, for the lowest latency, so the first figure is the node's. Needs
+``ultralytics`` (the train venv, ``.venv-train``); applefit itself never imports it.
 """
 
 from __future__ import annotations
