@@ -94,7 +94,7 @@ class DetectConfig:
     tile_max_scale: float = 2.5
     tile_overlap: float = 0.2
     # The apple verifier (applefit.detect.verify): a second network looks at each mask's full-resolution
-    # crop, and detections it gives a probability under verify_min of being an apple are dropped.
+    # crop, and detections it gives a probability under verify_min of being one apple are dropped.
     # "auto" = on with the bundled segmentation model (the verifier was trained on that model's
     # mistakes), off with one's own; "on" / "off". verify_model "" = the bundled verifier.
     verify: str = "auto"
@@ -129,7 +129,7 @@ class AppleDetections:
     scores; ``keypoints`` (N, 3, 3) u, v, confidence (rows stem, base_left, base_right; all
     zero where no pose detection matched, confidence 0 where a keypoint is below
     ``kpt_conf``); ``pose_index`` (N,) the matched pose detection (-1: none); ``apple_prob``
-    (N,) the verifier's probability that each is an apple (NaN without a verifier).
+    (N,) the verifier's probability that each is one apple (None without a verifier).
     ``segmentation`` and ``pose`` are the raw decoded outputs of the two models (detections the
     verifier dropped included).
     """
