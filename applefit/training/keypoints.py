@@ -18,7 +18,6 @@ no YOLO set used) and validation crops from the ``val`` split at the same offset
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
@@ -28,13 +27,18 @@ import cv2
 import numpy as np
 
 from applefit.detect.keypoints import CROP_MARGIN, CROP_PX, crop_inputs, crop_windows, to_crop
-from applefit.errors import InputError
+from applefit.training.crops import (
+    add_data_parser,
+    add_train_parser,
+    one_cycle,
+    report_training,
+    split_seeds,
+    write_crop_set,
+)
 from applefit.training.labels import LabelPolicy, keep_instances
 
 #: Default first seed of the keypoint crops within each split (disjoint from the YOLO sets A-E and T).
 KEYPOINT_SEED_OFFSET = 10_000
-#: Seed bases of the splits (as applefit train data).
-SPLIT_BASE = {"train": 0, "val": 100_000}
 
 
 def perturbed_mask(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -80,19 +84,8 @@ def frame_crops(seed: int, *, size: int = CROP_PX, margin: float = CROP_MARGIN,
 
 def write_keypoint_data(path: Path, seeds: list[int], *, jobs: int = 1) -> int:
     """Render ``seeds`` and write their crops to one ``.npz``; returns the number of crops."""
-    t0 = time.time()
-    if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(jobs) as pool:
-            parts = list(pool.map(frame_crops, seeds, chunksize=16))
-    else:
-        parts = [frame_crops(s) for s in seeds]
-    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, seeds=np.asarray(seeds), **data)  # type: ignore[arg-type]
-    n = len(data["crops"])
-    print(f"wrote {n} apple crops of {len(seeds)} frames to {path} in {time.time() - t0:.0f} s")
+    n = len(write_crop_set(path, seeds, frame_crops, jobs=jobs)["crops"])
+    print(f"wrote {n} apple crops to {path}")
     return n
 
 
@@ -199,11 +192,7 @@ def train_keypoints(train: Path | list[Path], val: Path, out: Path, *, epochs: i
     y_all = torch.from_numpy(np.concatenate([p["targets"] for p in parts]))
     size = int(x_all.shape[-1])
     model = build_model(size)
-    if resume is not None:
-        model.load_state_dict(torch.load(resume, map_location="cpu"))
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    steps = epochs * math.ceil(len(x_all) / batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.15)
+    opt, sched = one_cycle(model, lr=lr, steps=epochs * math.ceil(len(x_all) / batch), resume=resume)
     best: dict[str, Any] = {"median_px": math.inf}
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt = out.with_suffix(".pt")
@@ -264,38 +253,22 @@ def export_crop_onnx(model: Any, out: Path, *, output: str, size: int, metadata:
 
 
 def add_arguments(sub: Any) -> None:
-    d = sub.add_parser("keypoint-data", help="render frames and write apple crops for the keypoint model (.npz)")
-    d.add_argument("--out", type=Path, required=True)
-    d.add_argument("--split", choices=tuple(SPLIT_BASE), default="train")
-    d.add_argument("--frames", type=int, default=3000)
-    d.add_argument("--seed-offset", type=int, default=KEYPOINT_SEED_OFFSET)
-    d.add_argument("--jobs", type=int, default=1)
-    d.set_defaults(_train_step=_run_data)
-    k = sub.add_parser("keypoints", help="train the top-down keypoint model on crops and export ONNX")
-    k.add_argument("--data", type=Path, nargs="+", required=True, help="training crops (.npz files of keypoint-data)")
-    k.add_argument("--val", type=Path, required=True, help="validation crops (.npz, --split val)")
-    k.add_argument("--out", type=Path, default=Path("runs/keypoints/apple_keypoints.onnx"))
-    k.add_argument("--epochs", type=int, default=30)
-    k.add_argument("--batch", type=int, default=128)
-    k.add_argument("--lr", type=float, default=2e-3)
-    k.add_argument("--resume", type=Path, default=None, help="start from this state dict (.pt)")
-    k.set_defaults(_train_step=_run_train)
+    add_data_parser(sub, "keypoint-data", help="render frames and write apple crops for the keypoint model (.npz)",
+                    frames=3000, seed_offset=KEYPOINT_SEED_OFFSET, run=_run_data)
+    add_train_parser(sub, "keypoints", help="train the top-down keypoint model on crops and export ONNX",
+                     out=Path("runs/keypoints/apple_keypoints.onnx"), epochs=30, batch=128, lr=2e-3, run=_run_train,
+                     many_data=True)
 
 
 def _run_data(args: argparse.Namespace) -> int:
-    if args.frames < 1:
-        raise InputError("--frames must be >= 1")
-    base = SPLIT_BASE[args.split] + args.seed_offset
-    write_keypoint_data(args.out, [base + i for i in range(args.frames)], jobs=args.jobs)
+    write_keypoint_data(args.out, split_seeds(args), jobs=args.jobs)
     return 0
 
 
 def _run_train(args: argparse.Namespace) -> int:
     result = train_keypoints(args.data, args.val, args.out, epochs=args.epochs, batch=args.batch, lr=args.lr,
                              resume=args.resume)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=1))
-    print(f"best epoch {result['best']['epoch']}: {result['best']}; ONNX {result['onnx']}")
-    return 0
+    return report_training(args.out, result)
 
 
 __all__ = ["build_model", "colour_jitter", "conv_stages", "export_crop_onnx", "export_keypoint_onnx",

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import math
 import time
 from pathlib import Path
@@ -28,8 +27,15 @@ from typing import Any
 import numpy as np
 
 from applefit.detect.keypoints import CROP_MARGIN, CROP_PX, crop_inputs, crop_windows
-from applefit.errors import InputError
-from applefit.training.keypoints import SPLIT_BASE, colour_jitter, conv_stages, export_crop_onnx
+from applefit.training.crops import (
+    add_data_parser,
+    add_train_parser,
+    one_cycle,
+    report_training,
+    split_seeds,
+    write_crop_set,
+)
+from applefit.training.keypoints import colour_jitter, conv_stages, export_crop_onnx
 
 #: Default first seed of the verifier's frames within each split (disjoint from the YOLO and keypoint sets).
 VERIFY_SEED_OFFSET = 20_000
@@ -106,20 +112,9 @@ def _detector() -> Any:
 
 def write_verify_data(path: Path, seeds: list[int], *, jobs: int = 1) -> int:
     """Render ``seeds``, detect, write the labelled crops to one ``.npz``; returns the number of crops."""
-    t0 = time.time()
-    if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(jobs) as pool:
-            parts = list(pool.map(frame_crops, seeds, chunksize=16))
-    else:
-        parts = [frame_crops(s) for s in seeds]
-    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, seeds=np.asarray(seeds), **data)  # type: ignore[arg-type]
-    n, apples = len(data["labels"]), int(data["labels"].sum())
-    print(f"wrote {n} detection crops ({apples} apples, {n - apples} not) of {len(seeds)} frames to {path} "
-          f"in {time.time() - t0:.0f} s")
+    labels = write_crop_set(path, seeds, frame_crops, jobs=jobs)["labels"]
+    n, apples = len(labels), int(labels.sum())
+    print(f"wrote {n} detection crops ({apples} one apple, {n - apples} not) to {path}")
     return n
 
 
@@ -194,11 +189,7 @@ def train_verify(train: Path, val: Path, out: Path, *, epochs: int = 12, batch: 
     # Equal total weight per class in each epoch.
     w_other = per_epoch / max(len(other), 1)
     model = build_model()
-    if resume is not None:
-        model.load_state_dict(torch.load(resume, map_location="cpu"))
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    steps = epochs * math.ceil((per_epoch + len(other)) / batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.15)
+    opt, sched = one_cycle(model, lr=lr, steps=epochs * math.ceil((per_epoch + len(other)) / batch), resume=resume)
     best: dict[str, Any] = {"auc": -math.inf}
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt = out.with_suffix(".pt")
@@ -246,40 +237,23 @@ def train_verify(train: Path, val: Path, out: Path, *, epochs: int = 12, batch: 
 
 
 def add_arguments(sub: Any) -> None:
-    d = sub.add_parser("verify-data", help="render frames, detect, write labelled detection crops for the verifier")
-    d.add_argument("--out", type=Path, required=True)
-    d.add_argument("--split", choices=tuple(SPLIT_BASE), default="train")
-    d.add_argument("--frames", type=int, default=5000)
-    d.add_argument("--seed-offset", type=int, default=VERIFY_SEED_OFFSET)
-    d.add_argument("--jobs", type=int, default=1)
-    d.set_defaults(_train_step=_run_data)
-    k = sub.add_parser("verify", help="train the apple verifier on detection crops and export ONNX")
-    k.add_argument("--data", type=Path, required=True, help="training crops (.npz of verify-data)")
-    k.add_argument("--val", type=Path, required=True, help="validation crops (.npz, --split val)")
-    k.add_argument("--out", type=Path, default=Path("runs/verify/apple_verify.onnx"))
-    k.add_argument("--epochs", type=int, default=12)
-    k.add_argument("--batch", type=int, default=256)
-    k.add_argument("--lr", type=float, default=3e-3)
+    add_data_parser(sub, "verify-data", help="render frames, detect, write labelled detection crops for the verifier",
+                    frames=5000, seed_offset=VERIFY_SEED_OFFSET, run=_run_data)
+    k = add_train_parser(sub, "verify", help="train the apple verifier on detection crops and export ONNX",
+                         out=Path("runs/verify/apple_verify.onnx"), epochs=12, batch=256, lr=3e-3, run=_run_train)
     k.add_argument("--apples-per-epoch", type=int, default=12_000,
                    help="apple crops drawn afresh each epoch (every non-apple crop is used every epoch)")
-    k.add_argument("--resume", type=Path, default=None, help="start from this state dict (.pt)")
-    k.set_defaults(_train_step=_run_train)
 
 
 def _run_data(args: argparse.Namespace) -> int:
-    if args.frames < 1:
-        raise InputError("--frames must be >= 1")
-    base = SPLIT_BASE[args.split] + args.seed_offset
-    write_verify_data(args.out, [base + i for i in range(args.frames)], jobs=args.jobs)
+    write_verify_data(args.out, split_seeds(args), jobs=args.jobs)
     return 0
 
 
 def _run_train(args: argparse.Namespace) -> int:
     result = train_verify(args.data, args.val, args.out, epochs=args.epochs, batch=args.batch, lr=args.lr,
                           apples_per_epoch=args.apples_per_epoch, resume=args.resume)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=1))
-    print(f"best epoch {result['best']['epoch']}: {result['best']}; ONNX {result['onnx']}")
-    return 0
+    return report_training(args.out, result)
 
 
 __all__ = ["build_model", "detection_labels", "detection_overlaps", "frame_crops", "labels_from_overlaps",
