@@ -49,7 +49,9 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
 def from_mapping(cls: type[T], values: dict[str, Any] | None, *, where: str = "") -> T:
     """Build dataclass ``cls`` from ``values``; missing keys keep their defaults.
 
-    Lists become tuples where the default is a tuple, so frozen configs stay hashable.
+    Lists become tuples where the default is a tuple, so frozen configs stay hashable. YAML
+    reads a bare ``off`` / ``on`` (also ``no`` / ``yes``) as a boolean: where the default is a
+    string (``detect.tiles: off``, ``detect.verify: on``) it becomes "off" / "on" again.
     """
     values = dict(values or {})
     known = {f.name: f for f in dataclasses.fields(cls)}
@@ -60,6 +62,8 @@ def from_mapping(cls: type[T], values: dict[str, Any] | None, *, where: str = ""
     for key, value in values.items():
         if isinstance(getattr(defaults, key), tuple) and isinstance(value, list):
             values[key] = tuple(value)
+        elif isinstance(getattr(defaults, key), str) and isinstance(value, bool):
+            values[key] = "on" if value else "off"
     try:
         return dataclasses.replace(defaults, **values)
     except (TypeError, ValueError) as exc:

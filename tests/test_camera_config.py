@@ -77,3 +77,13 @@ def test_cli_help_lists_commands(capsys):
     out = capsys.readouterr().out
     for name in ("estimate", "synth", "run", "report", "bench", "demo"):
         assert name in out
+
+
+def test_a_bare_off_or_on_in_yaml_means_the_word_where_the_parameter_is_a_word(tmp_path):
+    from applefit.detect.detector import load_detect_config
+
+    # YAML 1.1 reads bare off/on as booleans; the README tells users to write `tiles: off`.
+    params = tmp_path / "params.yaml"
+    params.write_text("detect:\n  tiles: off\n  verify: on\n  use_pose: off\n")
+    cfg = load_detect_config(params)
+    assert (cfg.tiles, cfg.verify, cfg.use_pose) == ("off", "on", False)
