@@ -48,7 +48,6 @@ from applefit.detect import (
     VerifyModel,
     YoloModel,
 )
-from applefit.detect.keypoints import crop_inputs, crop_windows
 from applefit.detect.match import match_pose_to_masks
 from applefit.detect.preprocess import to_input_tensor
 from applefit.pipeline import Pipeline
@@ -191,12 +190,9 @@ def run(args: argparse.Namespace) -> int:
     for name, crop_model in (("keypoints", keypoints), ("verify", verify)):
         if crop_model is None:
             continue
-        windows = crop_windows(masks, margin=crop_model.margin)
-        crops = crop_inputs(frames[0].rgb, masks, windows, size=crop_model.crop_px)
-        crop_ms = _median_ms(partial(crop_inputs, frames[0].rgb, masks, windows, size=crop_model.crop_px),
-                             args.repeat)
-        net_ms = _median_ms(partial(crop_model.session.run, None, {crop_model.session.get_inputs()[0].name: crops}),
-                            args.repeat)
+        crops, _ = crop_model.cut(frames[0].rgb, masks)
+        crop_ms = _median_ms(partial(crop_model.cut, frames[0].rgb, masks), args.repeat)
+        net_ms = _median_ms(partial(crop_model.run, crops), args.repeat)
         print(f"{type(crop_model).__name__} {str(crop_model.path)[-42:]}, {len(masks)} apples of a typical frame: "
               f"crops {crop_ms:.2f} ms, network {net_ms:.2f} ms")
         out[name] = {"path": str(crop_model.path), "apples": len(masks), "crop_ms": crop_ms, "network_ms": net_ms}

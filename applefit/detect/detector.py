@@ -207,21 +207,26 @@ class Detector:
         else:
             parts = [self._detect_window(np.ascontiguousarray(rgb[y0:y1, x0:x1])) for x0, y0, x1, y1 in windows]
             found = _merge_windows(parts, windows, rgb.shape[:2])
+        cut = None
         if self.verify_model is not None:
-            found = self._verified(rgb, found)
+            found, cut = self._verified(rgb, found)
         if self.keypoint_model is not None:
-            kp = self.keypoint_model.predict(rgb, found.masks, channels=self.config.channels)
-            found.keypoints = self._visible_only(kp)
+            if cut is None or self.verify_model is None or not self.keypoint_model.cuts_like(self.verify_model):
+                cut = self.keypoint_model.cut(rgb, found.masks, channels=self.config.channels)
+            found.keypoints = self._visible_only(self.keypoint_model.keypoints(*cut))
         return found
 
-    def _verified(self, rgb: np.ndarray, found: AppleDetections) -> AppleDetections:
-        """``found`` without the detections the verifier does not believe are apples."""
+    def _verified(self, rgb: np.ndarray, found: AppleDetections) -> tuple[AppleDetections, tuple[np.ndarray, ...]]:
+        """``found`` without the detections the verifier does not believe are apples, and the kept ones' crops
+        and windows (the keypoint model's input too when it cuts alike: each crop is cut once)."""
         assert self.verify_model is not None
-        prob = self.verify_model.predict(rgb, found.masks, channels=self.config.channels)
+        crops, windows = self.verify_model.cut(rgb, found.masks, channels=self.config.channels)
+        prob = self.verify_model.probabilities(crops)
         keep = prob >= self.config.verify_min
-        return dataclasses.replace(found, masks=found.masks[keep], boxes=found.boxes[keep], scores=found.scores[keep],
+        kept = dataclasses.replace(found, masks=found.masks[keep], boxes=found.boxes[keep], scores=found.scores[keep],
                                    keypoints=found.keypoints[keep], pose_index=found.pose_index[keep],
                                    apple_prob=prob[keep])
+        return kept, (crops[keep], windows[keep])
 
     def windows(self, width: int, height: int) -> list[Window]:
         """The windows :meth:`detect` runs the models on: the whole image first, then the tiles if any."""

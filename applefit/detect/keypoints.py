@@ -124,17 +124,26 @@ class CropModel:
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self.path)!r}, crop_px={self.crop_px}, margin={self.margin})"
 
-    def run(self, rgb: np.ndarray, masks: np.ndarray, *, channels: str = "rgb") -> tuple[np.ndarray, np.ndarray]:
-        """The network's first output on the crops of ``masks`` (N, H, W) in ``rgb``, and the (N, 3) windows."""
+    def cut(self, rgb: np.ndarray, masks: np.ndarray, *, channels: str = "rgb") -> tuple[np.ndarray, np.ndarray]:
+        """The network input for ``masks`` (N, H, W) in ``rgb``: (N, 4, S, S) crops and their (N, 3) windows."""
         check_image(rgb, name="rgb")
         masks = np.asarray(masks, dtype=bool)
         if masks.ndim != 3 or masks.shape[1:] != rgb.shape[:2]:
             raise InputError(f"masks must be (N, {rgb.shape[0]}, {rgb.shape[1]}), got {masks.shape}")
-        windows = crop_windows(masks, margin=self.margin) if len(masks) else np.zeros((0, 3))
         if not len(masks):
-            return np.zeros(0), windows
-        crops = crop_inputs(rgb, masks, windows, size=self.crop_px, channels=channels)
-        return np.asarray(self.session.run(None, {self._input: crops})[0], dtype=float), windows
+            return np.zeros((0, 4, self.crop_px, self.crop_px), np.float32), np.zeros((0, 3))
+        windows = crop_windows(masks, margin=self.margin)
+        return crop_inputs(rgb, masks, windows, size=self.crop_px, channels=channels), windows
+
+    def cuts_like(self, other: CropModel) -> bool:
+        """Whether ``other``'s crops (:meth:`cut`) are this model's input too (same size and margin)."""
+        return (self.crop_px, self.margin) == (other.crop_px, other.margin)
+
+    def run(self, crops: np.ndarray) -> np.ndarray:
+        """The network's first output on ``crops`` (from :meth:`cut`)."""
+        if not len(crops):
+            return np.zeros(0)
+        return np.asarray(self.session.run(None, {self._input: crops})[0], dtype=float)
 
 
 class KeypointModel(CropModel):
@@ -145,11 +154,14 @@ class KeypointModel(CropModel):
 
     def predict(self, rgb: np.ndarray, masks: np.ndarray, *, channels: str = "rgb") -> np.ndarray:
         """(N, 3, 3) keypoints of the apples ``masks`` (N, H, W) in ``rgb``: u, v (pixels), visibility in [0, 1]."""
-        raw, windows = self.run(rgb, masks, channels=channels)
+        return self.keypoints(*self.cut(rgb, masks, channels=channels))
+
+    def keypoints(self, crops: np.ndarray, windows: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) keypoints in image pixels from the crops and windows of :meth:`cut`."""
         out = np.zeros((len(windows), 3, 3))
         if not len(windows):
             return out
-        raw = raw.reshape(len(windows), 3, 3)
+        raw = self.run(crops).reshape(len(windows), 3, 3)
         out[..., :2] = to_image(raw[..., :2], windows)
         out[..., 2] = raw[..., 2]
         return out

@@ -27,9 +27,13 @@ class VerifyModel(CropModel):
     task = "apple_verify"
 
     def predict(self, rgb: np.ndarray, masks: np.ndarray, *, channels: str = "rgb") -> np.ndarray:
-        """(N,) probability in [0, 1] that each of ``masks`` (N, H, W) in ``rgb`` is an apple."""
-        raw, windows = self.run(rgb, masks, channels=channels)
-        return raw.reshape(len(windows))
+        """(N,) probability in [0, 1] that each of ``masks`` (N, H, W) in ``rgb`` is one apple."""
+        crops, _ = self.cut(rgb, masks, channels=channels)
+        return self.probabilities(crops)
+
+    def probabilities(self, crops: np.ndarray) -> np.ndarray:
+        """(N,) probabilities from the crops of :meth:`cut`."""
+        return self.run(crops).reshape(len(crops))
 
 
 __all__ = ["VerifyModel"]

@@ -100,3 +100,18 @@ def test_a_threshold_of_zero_keeps_every_detection() -> None:
     detector.config = dataclasses.replace(detector.config, verify_min=0.0)
     frame = render_frame(SEEDS[0])
     assert len(detector.detect(frame.rgb)) == len(Detector.from_config(threads=1, verify="off").detect(frame.rgb))
+
+
+def test_the_keypoints_come_from_the_crops_the_verifier_cut() -> None:
+    # The detector cuts each crop once for both crop networks: the keypoints must be what the keypoint
+    # model gives on the kept masks by itself.
+    detector = Detector.from_config(threads=1)
+    assert detector.keypoint_model is not None
+    assert detector.verify_model is not None
+    assert detector.keypoint_model.cuts_like(detector.verify_model)
+    frame = render_frame(SEEDS[1])
+    found = detector.detect(frame.rgb)
+    assert len(found) > 0
+    alone = detector.keypoint_model.predict(frame.rgb, found.masks)
+    alone[..., 2] = np.where(alone[..., 2] >= detector.config.kpt_conf, alone[..., 2], 0.0)
+    np.testing.assert_allclose(found.keypoints, alone)
