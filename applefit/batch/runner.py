@@ -281,6 +281,11 @@ def _run_local(jobs: list[tuple[int, str, str]], options: BatchOptions, workers:
                     stream.flush()
         except KeyboardInterrupt:
             pool.shutdown(wait=True, cancel_futures=True)
+            # A bag whose worker finished before the interrupt, but that the loop above had not yet seen
+            # (it polls once a second), is finished: keep it, so that it enters the season files.
+            for fut, (i, _, _) in pending.items():
+                if fut.done() and not fut.cancelled() and fut.exception() is None:
+                    finish(i, fut.result())
             raise
 
 
