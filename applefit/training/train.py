@@ -64,6 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     d.add_argument("--jobs", type=int, default=1, help="rendering processes (default %(default)s)")
     d.add_argument("--seed-offset", type=int, default=0,
                    help="first seed within each split's range (another offset renders other scenes)")
+    d.add_argument("--scenes", choices=SCENES, default="frames",
+                   help="frames: applefit.synth.render_frame scenes (default); treerow: views of a tree row "
+                        "(applefit.synth.TreeRow, what `applefit synth --bag` and `bench track` render) at a "
+                        "random distance, leaf density and place along the row")
     d.set_defaults(_train_step=_run_data)
 
     f = sub.add_parser("fit", help="train one model from scratch on a dataset written by 'data'")
@@ -122,16 +126,29 @@ def run(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------------------------- data
 
 
-def _render(seed: int) -> Frame:
-    from applefit.synth import render_frame
-
-    return render_frame(seed)
+#: Scene generators of ``applefit train data --scenes``.
+SCENES = ("frames", "treerow")
 
 
-def _write_one(root: Path, split: str, seed: int, policy: LabelPolicy) -> int:
+def _render(seed: int, scenes: str = "frames") -> Frame:
+    """One training frame of ``seed``: a render_frame scene, or a view of a tree row built from the seed."""
+    if scenes == "frames":
+        from applefit.synth import render_frame
+
+        return render_frame(seed)
+    from applefit.synth import TreeRow, render_view
+
+    rng = np.random.default_rng(seed)
+    # The row is rebuilt per frame (cheap next to the rendering), so every frame is a different row.
+    world = TreeRow(length_m=3.0, seed=seed, distance_m=float(rng.uniform(0.6, 1.5)),
+                    camera_height_m=float(rng.uniform(1.1, 1.8)), leaves_per_tree=int(rng.integers(150, 400)))
+    return render_view(world, world.camera_pose(float(rng.uniform(0.6, 2.4))), seed=seed)
+
+
+def _write_one(root: Path, split: str, seed: int, policy: LabelPolicy, scenes: str = "frames") -> int:
     import cv2
 
-    frame = _render(seed)
+    frame = _render(seed, scenes)
     name = f"{split}_{seed:07d}"
     img = root / "images" / split / f"{name}.png"
     cv2.imwrite(str(img), np.ascontiguousarray(frame.rgb[..., ::-1]))
@@ -151,11 +168,14 @@ def _write_one(root: Path, split: str, seed: int, policy: LabelPolicy) -> int:
 
 
 def write_datasets(root: Path, counts: dict[str, int], *, jobs: int = 1, seed_offset: int = 0,
-                   policy: LabelPolicy = LabelPolicy()) -> dict[str, Path]:
+                   policy: LabelPolicy = LabelPolicy(), scenes: str = "frames") -> dict[str, Path]:
     """Render ``counts[split]`` frames per split and write the YOLO datasets; returns the data yaml paths.
 
     Split ``s`` uses seeds ``SEED_BASE[s] + seed_offset + i``; the ranges never overlap.
+    ``scenes`` picks the generator (:data:`SCENES`, :func:`_render`).
     """
+    if scenes not in SCENES:
+        raise InputError(f"unknown scenes {scenes!r}; choose one of {SCENES}")
     root = Path(root)
     if seed_offset < 0 or seed_offset + max(counts.values()) > 100_000:
         raise InputError(f"seed_offset + frames must stay within 0..100000, got {seed_offset}")
@@ -171,9 +191,10 @@ def write_datasets(root: Path, counts: dict[str, int], *, jobs: int = 1, seed_of
 
         with ProcessPoolExecutor(jobs) as pool:
             splits, seeds = zip(*work, strict=True)
-            n_inst = list(pool.map(_write_one, [root] * len(work), splits, seeds, [policy] * len(work), chunksize=8))
+            n_inst = list(pool.map(_write_one, [root] * len(work), splits, seeds, [policy] * len(work),
+                                   [scenes] * len(work), chunksize=8))
     else:
-        n_inst = [_write_one(root, split, seed, policy) for split, seed in work]
+        n_inst = [_write_one(root, split, seed, policy, scenes) for split, seed in work]
     print(f"wrote {len(work)} frames, {sum(n_inst)} labelled apples in {time.time() - t0:.0f} s to {root}")
     return write_yaml(root, splits=tuple(counts))
 
@@ -199,7 +220,7 @@ def _run_data(args: argparse.Namespace) -> int:
     counts = {k: n for k, n in (("train", args.train), ("val", args.val), ("test", args.test)) if n > 0}
     if not counts:
         raise InputError("nothing to write: give --train/--val/--test > 0")
-    paths = write_datasets(args.root, counts, jobs=args.jobs, seed_offset=args.seed_offset)
+    paths = write_datasets(args.root, counts, jobs=args.jobs, seed_offset=args.seed_offset, scenes=args.scenes)
     for task, p in paths.items():
         print(f"{task}: {p}")
     return 0

@@ -221,3 +221,21 @@ def test_write_datasets_gives_yolo_files_consistent_with_the_truth(tmp_path: Pat
         refill = np.zeros((h, w), np.uint8)
         cv2.fillPoly(refill, [np.round(poly).astype(np.int32)], 1)
         assert (refill.astype(bool) & m).sum() / (refill.astype(bool) | m).sum() > 0.8
+
+
+def test_tree_row_scenes_are_written_with_their_own_truth(tmp_path: Path) -> None:
+    from applefit.training.train import SEED_BASE, _render, write_datasets
+
+    write_datasets(tmp_path, {"train": 1}, seed_offset=50_000, scenes="treerow")
+    seed = SEED_BASE["train"] + 50_000
+    frame = _render(seed, "treerow")
+    name = f"train_{seed:07d}"
+    written = cv2.imread(str(tmp_path / "segment" / "images" / "train" / f"{name}.png"))[..., ::-1]
+    np.testing.assert_array_equal(written, frame.rgb)  # the same view, rendered again from its seed
+    vis = np.array([a.visible_fraction for a in frame.apples])
+    keep = keep_instances(frame.masks, vis)
+    assert keep.sum() >= 1
+    lines = [s for s in (tmp_path / "segment" / "labels" / "train" / f"{name}.txt").read_text().split("\n") if s]
+    assert len(lines) == keep.sum()
+    with pytest.raises(InputError, match="scenes"):
+        write_datasets(tmp_path, {"train": 1}, scenes="orchard")
