@@ -128,3 +128,6 @@ nice -n 5 "$PY" -m applefit train verify --data "$V/train.npz" --val "$V/val.npz
     --out runs/verify/v2/apple_verify.onnx --epochs 12
 cp runs/verify/v2/apple_verify.onnx applefit/models/apple_verify.onnx
 cp runs/verify/v2/apple_verify.pt applefit/training/checkpoints/apple_verify.pt
+# 11. (experiment, not run by this script, not shipped) segmentation fine-tuned on tree-row views:
+#     applefit train data --scenes treerow; the commands, the mix and its figures are in MODEL_CARD.md ("A tree-row
+#     fine-tune"); its best.pt is applefit/training/checkpoints/apple_seg_treerow.pt, where a next stage starts.
