@@ -230,8 +230,9 @@ def test_tree_row_scenes_are_written_with_their_own_truth(tmp_path: Path) -> Non
     seed = SEED_BASE["train"] + 50_000
     frame = _render(seed, "treerow")
     name = f"train_{seed:07d}"
-    written = cv2.imread(str(tmp_path / "segment" / "images" / "train" / f"{name}.png"))[..., ::-1]
-    np.testing.assert_array_equal(written, frame.rgb)  # the same view, rendered again from its seed
+    written = cv2.imread(str(tmp_path / "segment" / "images" / "train" / f"{name}.png"))
+    assert written is not None
+    np.testing.assert_array_equal(written[..., ::-1], frame.rgb)  # the same view, rendered again from its seed
     vis = np.array([a.visible_fraction for a in frame.apples])
     keep = keep_instances(frame.masks, vis)
     assert keep.sum() >= 1
