@@ -18,7 +18,8 @@ frame so that the machine's state affects both alike, and the same ONNX files:
 Reported: the median ms per frame of each side and applefit's throughput relative to it
 (ultralytics ms / applefit ms), first one step after the other, then over whole passes
 through the frames as ``applefit run`` processes a bag (the next frame's detection in a
-second thread while this frame's geometry runs; the ultralytics side one frame after the
+second thread while this frame's geometry runs, with one onnxruntime thread per model as
+``applefit run`` opens them unless ``threads`` is set; the ultralytics side one frame after the
 other, as the thesis's node does). The ROS node does not overlap them: it measures each
 frame as it arrives, for the lowest latency, so the first figure is the node's. Needs
 ``ultralytics`` (the train venv, ``.venv-train``); applefit itself never imports it.
@@ -110,15 +111,12 @@ def compare(frames: list[Any], *, repeat: int, threads: int = 0, seg_path: Path 
     and the per-apple step (the thesis's circle; applefit's geometry).
     """
     thesis = ThesisChain(seg_path, pose_path)
-    seg = YoloModel(seg_path, task="segment", threads=threads)
-    cfg = DetectConfig(threads=threads)
-    verify = VerifyModel(verify_path, threads=threads) if verify_path is not None else None
-    if keypoint_path is not None:
-        detector = Detector(seg, keypoint_model=KeypointModel(keypoint_path, threads=threads), verify_model=verify,
-                            config=cfg)
-    else:
-        detector = Detector(seg, YoloModel(pose_path, task="pose", threads=threads), verify_model=verify, config=cfg)
-    pipe = Pipeline(detector)
+    pipe = _pipeline(threads, seg_path=seg_path, pose_path=pose_path, keypoint_path=keypoint_path,
+                     verify_path=verify_path)
+    # `applefit run` opens one onnxruntime thread per model (Pipeline.from_config): its two threads then
+    # share the cores with the geometry instead of fighting it, so the whole passes use that setting.
+    run_pipe = pipe if threads else _pipeline(1, seg_path=seg_path, pose_path=pose_path, keypoint_path=keypoint_path,
+                                              verify_path=verify_path)
     inputs = [(np.ascontiguousarray(f.rgb[..., ::-1]), f.depth.astype(np.float64) * 0.001,
                RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics)) for f in frames]
     times: dict[str, list[float]] = {k: [] for k in ("ultralytics_thesis", "ultralytics_predict", "thesis_step",
@@ -154,13 +152,25 @@ def compare(frames: list[Any], *, repeat: int, threads: int = 0, seg_path: Path 
             seg, pose = thesis.predict(bgr)
             thesis.measure(seg, pose, np.where(depth_m > 0, depth_m, np.nan), frame.intrinsics)
         passes["ultralytics_thesis"].append((time.perf_counter() - t0) / len(inputs))
-        passes["applefit_overlapped"].append(_overlapped(pipe, [f for _, _, f in inputs]) / len(inputs))
+        passes["applefit_overlapped"].append(_overlapped(run_pipe, [f for _, _, f in inputs]) / len(inputs))
     overlapped = {k: 1e3 * float(np.median(v)) for k, v in passes.items()}
-    return {"frames": len(inputs), "repeat": repeat, "median_ms": ms,
+    return {"frames": len(inputs), "repeat": repeat, "threads": threads, "run_threads": threads or 1, "median_ms": ms,
             "apples_per_frame": {k: v / runs for k, v in counts.items()},
             "throughput_ratio": ms["ultralytics_thesis"] / ms["applefit"],
             "overlapped_ms_per_frame": overlapped,
             "overlapped_throughput_ratio": overlapped["ultralytics_thesis"] / overlapped["applefit_overlapped"]}
+
+
+def _pipeline(threads: int, *, seg_path: Path, pose_path: Path, keypoint_path: Path | None,
+              verify_path: Path | None) -> Pipeline:
+    """applefit's chain on these ONNX files with ``threads`` onnxruntime threads per model (0: all cores)."""
+    seg = YoloModel(seg_path, task="segment", threads=threads)
+    cfg = DetectConfig(threads=threads)
+    verify = VerifyModel(verify_path, threads=threads) if verify_path is not None else None
+    if keypoint_path is not None:
+        return Pipeline(Detector(seg, keypoint_model=KeypointModel(keypoint_path, threads=threads),
+                                 verify_model=verify, config=cfg))
+    return Pipeline(Detector(seg, YoloModel(pose_path, task="pose", threads=threads), verify_model=verify, config=cfg))
 
 
 def _overlapped(pipe: Pipeline, frames: list[RGBDFrame]) -> float:
@@ -189,6 +199,7 @@ def print_comparison(result: dict[str, Any]) -> None:
     print(f"  applefit throughput: {result['throughput_ratio']:.2f}x, one step after the other")
     over = result["overlapped_ms_per_frame"]
     print(f"  whole passes over the frames, as `applefit run` processes a bag (the next frame's detection in a "
-          f"second thread while this frame's geometry runs): ultralytics + thesis {over['ultralytics_thesis']:.1f} ms "
+          f"second thread while this frame's geometry runs, {result['run_threads']} onnxruntime thread(s) per model): "
+          f"ultralytics + thesis {over['ultralytics_thesis']:.1f} ms "
           f"a frame, applefit {over['applefit_overlapped']:.1f} ms a frame: "
           f"{result['overlapped_throughput_ratio']:.2f}x (target >= 1.2x)")
