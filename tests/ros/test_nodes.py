@@ -58,15 +58,12 @@ def test_player_estimator_receiver_on_a_synthetic_bag(bag, tmp_path):
     latency_csv = tmp_path / "latency.csv"
     rx = start("applefit_ros.apple_receiver", {"csv_path": csv, "idle_exit_s": 8.0, "latency_csv": latency_csv},
                env, logs["rx"])
-    # Reliable QoS with histories as deep as the bag on both ends, and a deep processing queue: the first
-    # frames arrive while the node's first measurement is still warming up, and a shallow reader history
-    # would drop them.
-    est = start("applefit_ros.apple_estimator", {"masks": "gt", "qos_reliability": "reliable", "qos_depth": 30,
-                                          "queue_size": 30, "stats_period_s": 1.0}, env, logs["est"])
+    est = start("applefit_ros.apple_estimator", {"masks": "gt", "qos_reliability": "reliable", "queue_size": 30,
+                                          "stats_period_s": 1.0}, env, logs["est"])
     try:
         assert wait_for_graph(env, "/apple_estimator/apples_json", publishers=1, subscribers=1), logs["est"].read_text()
         play = start("applefit_ros.bag_player", {"bag": bag[0], "wait_for_subscribers": 1, "wait_timeout_s": 20.0,
-                                          "start_delay_s": 0.0, "qos_depth": 30}, env, logs["play"])
+                                          "start_delay_s": 0.0}, env, logs["play"])
         assert play.wait(timeout=40) == 0, logs["play"].read_text()
         assert rx.wait(timeout=40) == 0, logs["rx"].read_text()
     finally:
