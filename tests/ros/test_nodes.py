@@ -7,6 +7,7 @@ chosen here (from the pid and pytest-xdist worker), so DDS traffic stays on this
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -73,8 +74,15 @@ def test_player_estimator_receiver_on_a_synthetic_bag(bag, tmp_path):
     assert "Traceback" not in est_log, est_log
     table = read_apples_csv(csv)
     frames = set(table["frame"].tolist())
-    # Reliable QoS and a deep queue: every frame is measured (the first may race the discovery).
-    assert len(frames) >= 19, (len(frames), est_log[-2000:])
+    # Reliable QoS and a deep queue: the estimator measures every frame (its own count, in its last stats line).
+    processed = [int(m) for m in re.findall(r", processed (\d+),", est_log)]
+    assert processed, est_log[-2000:]
+    assert processed[-1] >= 19, est_log[-2000:]
+    # The receiver gets every result from the first one on. Results published before the estimator's writer
+    # has matched the receiver's reader are lost (volatile durability): a third participant can see both
+    # endpoints seconds before they match each other on a loaded machine (frames 0-5 lost once in a CI clone).
+    assert frames == set(range(min(frames), processed[-1])), (sorted(frames), est_log[-2000:])
+    assert len(frames) >= 10, (len(frames), est_log[-2000:])
     ok = table.select((table["status"] == "ok") & (table["gt_z_m"] <= 1.0))
     assert len(ok) >= 40
     assert 2000 * np.abs(ok["radius_m"] - ok["gt_radius_m"]).max() <= 5.0
