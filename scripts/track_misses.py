@@ -28,18 +28,9 @@ from applefit.bag import BagReader
 from applefit.detect import BUNDLED_VERIFY, Detector, VerifyModel
 from applefit.pipeline import duplicate_masks
 from applefit.pipeline.truth import countable_truth
+from applefit.training.evaluate import mask_iou
 
 CATEGORIES = ("found", "no mask", "score under conf", "verifier", "duplicate", "weak overlap")
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, M) IoU of two mask stacks, on every other pixel."""
-    fa = a[:, ::2, ::2].reshape(len(a), -1).astype(np.float32)
-    fb = b[:, ::2, ::2].reshape(len(b), -1).astype(np.float32)
-    inter = fa @ fb.T
-    union = fa.sum(1)[:, None] + fb.sum(1)[None, :] - inter
-    iou: np.ndarray = inter / np.maximum(union, 1.0)
-    return iou
 
 
 def categorise(bag: Path, raw: Detector, verifier: VerifyModel, *, conf: float, verify_min: float) -> Counter[str]:

@@ -41,11 +41,6 @@ from applefit.detect import (
     BUNDLED_POSE,
     BUNDLED_SEG,
     BUNDLED_VERIFY,
-    DetectConfig,
-    Detector,
-    KeypointModel,
-    VerifyModel,
-    YoloModel,
     box_iou,
 )
 from applefit.errors import AppleFitError
@@ -163,14 +158,15 @@ def compare(frames: list[Any], *, repeat: int, threads: int = 0, seg_path: Path 
 
 def _pipeline(threads: int, *, seg_path: Path, pose_path: Path, keypoint_path: Path | None,
               verify_path: Path | None) -> Pipeline:
-    """applefit's chain on these ONNX files with ``threads`` onnxruntime threads per model (0: all cores)."""
-    seg = YoloModel(seg_path, task="segment", threads=threads)
-    cfg = DetectConfig(threads=threads)
-    verify = VerifyModel(verify_path, threads=threads) if verify_path is not None else None
+    """applefit's chain as ``Pipeline.from_config`` builds it (as ``applefit run`` does) on these ONNX files,
+    with ``threads`` onnxruntime threads per model (0: all cores)."""
+    models: dict[str, str] = {"seg_model": str(seg_path)}
     if keypoint_path is not None:
-        return Pipeline(Detector(seg, keypoint_model=KeypointModel(keypoint_path, threads=threads),
-                                 verify_model=verify, config=cfg))
-    return Pipeline(Detector(seg, YoloModel(pose_path, task="pose", threads=threads), verify_model=verify, config=cfg))
+        models |= {"keypoints": "crop", "keypoint_model": str(keypoint_path)}
+    else:
+        models |= {"keypoints": "pose", "pose_model": str(pose_path)}
+    models |= {"verify": "on", "verify_model": str(verify_path)} if verify_path is not None else {"verify": "off"}
+    return Pipeline.from_config(threads=threads, **models)
 
 
 def _overlapped(pipe: Pipeline, frames: list[RGBDFrame]) -> float:
