@@ -46,6 +46,8 @@ class BatchOptions:
     images: bool = True
     image_every: int = 1
     max_frames: int | None = None
+    #: Frames each bag detects at once (``run_bag``): one, as the worker processes already fill the cores.
+    detect_workers: int = 1
 
 
 @dataclass
@@ -133,7 +135,7 @@ def process_bag(bag: str, out: str, options: BatchOptions) -> BagOutcome:
         summary = run_bag(bag, staging, mode=options.mode, topics=options.topics, sync=options.sync,
                           config_path=options.config_path, images=options.images, image_every=options.image_every,
                           max_frames=options.max_frames, progress=False, measure=_measure(options),
-                          on_frame=_count_frame)
+                          on_frame=_count_frame, detect_workers=options.detect_workers)
     except Exception as exc:  # noqa: BLE001 - one bad bag is reported with its reason; the batch goes on
         return BagOutcome(bag, final.name, str(final), "failed", seconds=time.monotonic() - t0,
                           error=f"{type(exc).__name__}: {exc}")

@@ -50,7 +50,7 @@ from applefit.detect import (
 )
 from applefit.detect.match import match_pose_to_masks
 from applefit.detect.preprocess import to_input_tensor
-from applefit.pipeline import Pipeline
+from applefit.pipeline import DETECT_WORKERS, Pipeline
 
 #: Seeds of the benchmark frames (held out: training uses 0-99999, validation 100000+, test 200000+).
 BENCH_SEED = 400_000
@@ -77,6 +77,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vs-ultralytics", action="store_true",
                         help="only compare the whole chain with ultralytics predict + the thesis step, "
                              "interleaved on --frames frames x --repeat runs (needs ultralytics: the train venv)")
+    parser.add_argument("--detect-workers", type=int, default=DETECT_WORKERS,
+                        help="with --vs-ultralytics: frames detected at once in the whole passes, as "
+                             "`applefit run --detect-workers` (default %(default)s)")
 
 
 def _median_ms(fn: Callable[[], object], repeat: int, warmup: int = 2) -> float:
@@ -140,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
         from applefit.bench.vs_ultralytics import compare, print_comparison
 
         result = compare(_frames(max(1, args.frames)), repeat=args.repeat, threads=args.threads,
+                         workers=args.detect_workers,
                          seg_path=seg_paths[0], pose_path=pose_paths[0],
                          keypoint_path=None if args.pose else (args.keypoint_model or BUNDLED_KEYPOINTS),
                          verify_path=_verify_path(args, seg_paths[0]))

@@ -17,11 +17,12 @@ frame so that the machine's state affects both alike, and the same ONNX files:
 
 Reported: the median ms per frame of each side and applefit's throughput relative to it
 (ultralytics ms / applefit ms), first one step after the other, then over whole passes
-through the frames as ``applefit run`` processes a bag (the next frame's detection in a
-second thread while this frame's geometry runs, with one onnxruntime thread per model as
-``applefit run`` opens them unless ``threads`` is set; the ultralytics side one frame after the
-other, as the thesis's node does). The ROS node does not overlap them: it measures each
-frame as it arrives, for the lowest latency, so the first figure is the node's. Needs
+through the frames as ``applefit run`` processes a bag (:func:`applefit.pipeline.detect_ahead`:
+the next ``workers`` frames' detections in threads while this frame's geometry runs, numpy's
+BLAS on one thread, one onnxruntime thread per model as ``applefit run`` opens them unless
+``threads`` is set; the ultralytics side one frame after the other, as the thesis's node
+does). The ROS node does not overlap them: it measures each frame as it arrives, for the
+lowest latency, so the first figure is the node's. Needs
 ``ultralytics`` (the train venv, ``.venv-train``); applefit itself never imports it.
 """
 
@@ -29,7 +30,6 @@ from __future__ import annotations
 
 import math
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,7 @@ from applefit.detect import (
 )
 from applefit.errors import AppleFitError
 from applefit.geometry.circle import thesis_circle
-from applefit.pipeline import Pipeline, RGBDFrame
+from applefit.pipeline import DETECT_WORKERS, Pipeline, RGBDFrame, detect_ahead, one_blas_thread
 
 
 class ThesisChain:
@@ -94,7 +94,8 @@ class ThesisChain:
         return apples
 
 
-def compare(frames: list[Any], *, repeat: int, threads: int = 0, seg_path: Path = BUNDLED_SEG,
+def compare(frames: list[Any], *, repeat: int, threads: int = 0, workers: int = DETECT_WORKERS,
+            seg_path: Path = BUNDLED_SEG,
             pose_path: Path = BUNDLED_POSE, keypoint_path: Path | None = BUNDLED_KEYPOINTS,
             verify_path: Path | None = BUNDLED_VERIFY) -> dict[str, Any]:
     """Time both chains on ``frames`` (synthetic frames: rgb, depth, intrinsics), interleaved; ms per frame.
@@ -147,9 +148,11 @@ def compare(frames: list[Any], *, repeat: int, threads: int = 0, seg_path: Path 
             seg, pose = thesis.predict(bgr)
             thesis.measure(seg, pose, np.where(depth_m > 0, depth_m, np.nan), frame.intrinsics)
         passes["ultralytics_thesis"].append((time.perf_counter() - t0) / len(inputs))
-        passes["applefit_overlapped"].append(_overlapped(run_pipe, [f for _, _, f in inputs]) / len(inputs))
+        passes["applefit_overlapped"].append(_overlapped(run_pipe, [f for _, _, f in inputs], workers=workers)
+                                             / len(inputs))
     overlapped = {k: 1e3 * float(np.median(v)) for k, v in passes.items()}
-    return {"frames": len(inputs), "repeat": repeat, "threads": threads, "run_threads": threads or 1, "median_ms": ms,
+    return {"frames": len(inputs), "repeat": repeat, "threads": threads, "run_threads": threads or 1,
+            "workers": workers, "median_ms": ms,
             "apples_per_frame": {k: v / runs for k, v in counts.items()},
             "throughput_ratio": ms["ultralytics_thesis"] / ms["applefit"],
             "overlapped_ms_per_frame": overlapped,
@@ -169,15 +172,11 @@ def _pipeline(threads: int, *, seg_path: Path, pose_path: Path, keypoint_path: P
     return Pipeline.from_config(threads=threads, **models)
 
 
-def _overlapped(pipe: Pipeline, frames: list[RGBDFrame]) -> float:
-    """Seconds for ``frames`` with each frame's detection (a second thread) overlapping the previous one's geometry."""
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bench-detect") as pool:
+def _overlapped(pipe: Pipeline, frames: list[RGBDFrame], *, workers: int) -> float:
+    """Seconds for ``frames`` as ``applefit run`` measures a bag: ``workers`` detections ahead of the geometry."""
+    with one_blas_thread():
         t0 = time.perf_counter()
-        pending = pool.submit(pipe.detect, frames[0])
-        for k, frame in enumerate(frames):
-            found = pending.result()
-            if k + 1 < len(frames):
-                pending = pool.submit(pipe.detect, frames[k + 1])
+        for frame, found in detect_ahead(pipe.detect, frames, workers=workers):
             pipe.estimate(frame, found)
         return time.perf_counter() - t0
 
@@ -194,8 +193,9 @@ def print_comparison(result: dict[str, Any]) -> None:
           f"{n['applefit']:.1f} apples a frame")
     print(f"  applefit throughput: {result['throughput_ratio']:.2f}x, one step after the other")
     over = result["overlapped_ms_per_frame"]
-    print(f"  whole passes over the frames, as `applefit run` processes a bag (the next frame's detection in a "
-          f"second thread while this frame's geometry runs, {result['run_threads']} onnxruntime thread(s) per model): "
+    print(f"  whole passes over the frames, as `applefit run` processes a bag ({result['workers']} detection "
+          f"thread(s) ahead of this frame's geometry, {result['run_threads']} onnxruntime thread(s) per model, "
+          f"BLAS on one thread): "
           f"ultralytics + thesis {over['ultralytics_thesis']:.1f} ms "
           f"a frame, applefit {over['applefit_overlapped']:.1f} ms a frame: "
           f"{result['overlapped_throughput_ratio']:.2f}x (target >= 1.2x)")

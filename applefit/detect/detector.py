@@ -8,6 +8,7 @@ segmented apple: mask, box, score, keypoints). It measures nothing: the geometry
 from __future__ import annotations
 
 import dataclasses
+import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -168,6 +169,7 @@ class Detector:
         self.verify_model = verify_model
         self.config = config if config is not None else DetectConfig()
         self._pose_thread: ThreadPoolExecutor | None = None
+        self._pose_lock = threading.Lock()  # detect() may run in several threads (applefit run)
 
     @classmethod
     def from_config(cls, path: str | Path | None = None, **overrides: Any) -> Detector:
@@ -250,8 +252,9 @@ class Detector:
         pose_model = self.pose_model
         pending: Future[Detections] | None = None
         if pose_model is not None and c.parallel_models:
-            if self._pose_thread is None:
-                self._pose_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="applefit-pose")
+            with self._pose_lock:
+                if self._pose_thread is None:
+                    self._pose_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="applefit-pose")
             pending = self._pose_thread.submit(pose_model.predict, rgb, channels=c.channels, conf=c.pose_conf,
                                                iou=c.iou, max_det=c.max_det, rect=rect)
         seg = self.seg_model.predict(rgb, channels=c.channels, conf=c.conf, iou=c.iou, max_det=c.max_det, rect=rect)

@@ -9,7 +9,8 @@ Every path through applefit measures a frame here: ``applefit demo``, the benchm
 - :class:`GroundTruthMeasure`: the masks and keypoints of a synthetic bag's ground truth
   (the geometry alone); :func:`make_measure` picks one by :class:`MeasureMode`.
 - :class:`FrameProcessor`: measure + track (apple IDs), giving a :class:`FrameResult`.
-- :func:`run_bag`: ``applefit run``, a whole bag to CSV, images and ``results.mcap``.
+- :func:`run_bag`: ``applefit run``, a whole bag to CSV, images and ``results.mcap``;
+  :func:`detect_ahead` its detection of the next frames while one is measured.
 
 Quick use::
 
@@ -19,6 +20,7 @@ Quick use::
     found.apples, found.masks, found.keypoints, found.scores, found.boxes
 """
 
+from applefit.pipeline.ahead import DETECT_WORKERS, detect_ahead, one_blas_thread
 from applefit.pipeline.duplicates import duplicate_masks
 from applefit.pipeline.frame import FrameLike, RGBDFrame
 from applefit.pipeline.measure import (
@@ -35,6 +37,7 @@ from applefit.pipeline.run import RESULTS_TOPIC, RunSummary, run_bag
 from applefit.pipeline.truth import match_truth
 
 __all__ = [
+    "DETECT_WORKERS",
     "MODES",
     "RESULTS_TOPIC",
     "FrameLike",
@@ -47,8 +50,10 @@ __all__ = [
     "Pipeline",
     "RGBDFrame",
     "RunSummary",
+    "detect_ahead",
     "duplicate_masks",
     "make_measure",
     "match_truth",
+    "one_blas_thread",
     "run_bag",
 ]

@@ -14,6 +14,7 @@ import argparse
 from pathlib import Path
 
 from applefit.bag import BagTopics, SyncConfig
+from applefit.pipeline.ahead import DETECT_WORKERS
 from applefit.pipeline.measure import MODES, MeasureMode
 from applefit.pipeline.run import run_bag
 
@@ -39,6 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-images", action="store_true", help="do not write annotated images")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--detect-workers", type=int, default=None,
+                        help=f"frames detected at once while the last one is measured (default: {DETECT_WORKERS} for "
+                             "one bag, which with one onnxruntime thread per model fill two cores; 1 in each process "
+                             "of a batch, whose processes already fill the cores)")
 
 
 def topics_of(args: argparse.Namespace) -> BagTopics:
@@ -55,6 +60,6 @@ def run_one(args: argparse.Namespace, bag: str) -> int:
     out = Path(args.out) if args.out else Path("out") / f"run_{Path(bag).name.split('.')[0]}"
     summary = run_bag(bag, out, mode=args.masks, topics=topics_of(args), sync=sync_of(args), config_path=args.config,
                       images=not args.no_images, image_every=args.image_every, max_frames=args.max_frames,
-                      progress=not args.quiet)
+                      progress=not args.quiet, detect_workers=args.detect_workers or DETECT_WORKERS)
     print(summary.text())
     return 0

@@ -4,7 +4,8 @@
 ``apples.csv`` (thesis columns first; ``confirmed`` marks the rows of tracks counted as
 apples), ``images/`` (annotated frames), ``results.mcap`` and ``summary.json``; at the end
 ``apples_unique.csv``, one fused row per counted apple (:mod:`applefit.results.unique`).
-Reading and detection, geometry and tracking, and writing run in three threads.
+Reading, detection (two frames at once by default), geometry and tracking, and writing run in
+their own threads (:mod:`applefit.pipeline.ahead`).
 
 ``results.mcap`` holds per frame, in the camera frame with the frame's stamp and frame_id:
 
@@ -41,6 +42,7 @@ from applefit.bag import (
     pose_array_msg,
 )
 from applefit.errors import BagError, ModelError
+from applefit.pipeline.ahead import DETECT_WORKERS, detect_ahead, one_blas_thread
 from applefit.pipeline.measure import Measure, Measurement, MeasureMode, make_measure
 from applefit.pipeline.processor import FrameProcessor, FrameResult
 from applefit.pipeline.progress import Progress
@@ -136,7 +138,8 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = MeasureMode.MODEL, 
             sync: SyncConfig | None = None, tracker: TrackerConfig | None = None,
             config_path: str | Path | None = None, images: bool = True, image_every: int = 1,
             max_frames: int | None = None, progress: bool = True, results_bag: bool = True,
-            measure: Measure | None = None, on_frame: Callable[[], None] | None = None) -> RunSummary:
+            measure: Measure | None = None, on_frame: Callable[[], None] | None = None,
+            detect_workers: int = DETECT_WORKERS) -> RunSummary:
     """Measure every paired frame of ``bag`` into the folder ``out``; returns the summary (also ``summary.json``).
 
     ``mode``: ``"model"`` (the detection pipeline) or ``"gt"`` (a synthetic bag's
@@ -144,7 +147,9 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = MeasureMode.MODEL, 
     ``tracker:``); ``images``/``image_every``: annotated images, every Nth frame;
     ``results_bag``: also write ``results.mcap`` (results, markers and poses); ``measure``:
     a measure already built (a batch worker reuses its models across bags; it must match
-    ``mode`` and ``config_path``); ``on_frame``: called after each measured frame. A damaged
+    ``mode`` and ``config_path``); ``on_frame``: called after each measured frame;
+    ``detect_workers``: frames detected at once while the geometry measures the frame before
+    (:func:`~applefit.pipeline.ahead.detect_ahead`). A damaged
     bag is processed up to the damage, its outputs written, then :class:`BagError` raised
     with the summary's text.
     """
@@ -170,36 +175,42 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = MeasureMode.MODEL, 
     bar = Progress(reader.message_count, enabled=progress)
     gt_topic = topics.ground_truth
 
-    def read_ahead() -> Iterator[tuple[BagFrame, Measurement, int]]:
+    def read() -> Iterator[tuple[BagFrame, int]]:
         frame = first
         while frame is not None:
-            done = sum(reader.stats.messages.values()) - reader.stats.messages[gt_topic]
-            yield frame, processor.detect(frame), done
+            yield frame, sum(reader.stats.messages.values()) - reader.stats.messages[gt_topic]
             frame = next(frames, None)
 
-    # Reading + detection, geometry + tracking, and writing overlap in three threads (cv2,
-    # numpy, zlib and onnxruntime release the GIL); results are still written in frame order.
-    source = _Background(read_ahead(), depth=2)
-    sink = _Writer(outputs.write, depth=3)
-    try:
-        for frame, prepared, done in source:
-            result = processor(frame, prepared)
-            sink.put(frame, result)
-            if frame.ground_truth is not None:
-                truth_ids.update(set(countable_truth(frame.ground_truth)))
-            bar.update(done, processor.count, processor.apples)
-            if on_frame is not None:
-                on_frame()
-            if max_frames is not None and processor.count >= max_frames:
-                break
-    finally:
-        source.stop()
-        sink.close()  # every measured frame is written, even on Ctrl-C
-        bar.close()
-        outputs.close()
-        _write_unique(out)
-        _fill(summary, reader.stats, processor, truth_ids, time.monotonic() - t0)
-        (out / "summary.json").write_text(json.dumps(summary.__dict__, indent=2) + "\n")
+    def read_ahead() -> Iterator[tuple[BagFrame, Measurement, int]]:
+        for (frame, done), found in detect_ahead(lambda item: processor.detect(item[0]), read(),
+                                                 workers=detect_workers):
+            yield frame, found, done
+
+    # Reading, detection (detect_workers frames at once), geometry + tracking, and writing overlap
+    # in threads (cv2, numpy, zlib and onnxruntime release the GIL); results are still written in
+    # frame order. numpy's BLAS stays on one thread: these threads already fill the cores.
+    with one_blas_thread():
+        source = _Background(read_ahead(), depth=2)
+        sink = _Writer(outputs.write, depth=3)
+        try:
+            for frame, prepared, done in source:
+                result = processor(frame, prepared)
+                sink.put(frame, result)
+                if frame.ground_truth is not None:
+                    truth_ids.update(set(countable_truth(frame.ground_truth)))
+                bar.update(done, processor.count, processor.apples)
+                if on_frame is not None:
+                    on_frame()
+                if max_frames is not None and processor.count >= max_frames:
+                    break
+        finally:
+            source.stop()
+            sink.close()  # every measured frame is written, even on Ctrl-C
+            bar.close()
+            outputs.close()
+            _write_unique(out)
+            _fill(summary, reader.stats, processor, truth_ids, time.monotonic() - t0)
+            (out / "summary.json").write_text(json.dumps(summary.__dict__, indent=2) + "\n")
     if summary.error:
         raise BagError(f"{summary.error}. The {summary.frames} frames before the damage were processed and "
                        f"written to {out}")
@@ -229,6 +240,10 @@ class _Background:
             self._put(("end", None))
         except BaseException as exc:  # noqa: BLE001 - handed to the consumer, which re-raises it
             self._put(("error", exc))
+        finally:
+            close = getattr(self._gen, "close", None)
+            if close is not None:
+                close()  # a stopped generator still releases what it holds (the detection threads)
 
     def _put(self, item: tuple[str, Any]) -> bool:
         while not self._stop.is_set():

@@ -146,6 +146,9 @@ def test_detection_models_on_a_tree_row_bag(tmp_path):
     write_synthetic_bag(path, frames=10, fps=10, speed_mps=0.2, renderer="treerow", seed=4)
     summary = run_bag(path, tmp_path / "out", mode="model", progress=False, images=False)
     assert summary.frames == 10
+    # Detecting one frame at a time instead of two gives the same results, in the same order.
+    run_bag(path, tmp_path / "one", mode="model", progress=False, images=False, detect_workers=1)
+    assert (tmp_path / "one" / "apples.csv").read_bytes() == (tmp_path / "out" / "apples.csv").read_bytes()
     table = read_apples_csv(tmp_path / "out" / "apples.csv")
     # Loose checks: the models are the detect issue's; here the pipeline must run end to end,
     # find most clearly visible apples and keep their IDs.
