@@ -77,7 +77,8 @@ class FrameProcessor:
     """measure + track: the per-frame work shared by ``applefit run`` and the ROS node.
 
     ``processor(frame)`` measures and tracks one frame. ``applefit run`` splits it:
-    ``found = processor.detect(frame)`` in a reading thread, then ``processor(frame, found)``.
+    ``found = processor.detect(frame)`` in detection threads
+    (:func:`~applefit.pipeline.ahead.detect_ahead`), then ``processor(frame, found)``.
     """
 
     def __init__(self, measure: Measure, tracker: AppleTracker | None = None) -> None:
