@@ -12,7 +12,7 @@ threads for the same cores (``applefit bench detect --vs-ultralytics`` measures 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from itertools import islice
@@ -31,7 +31,7 @@ Result = TypeVar("Result")
 
 
 def detect_ahead(detect: Callable[[Item], Result], items: Iterable[Item], *,
-                 workers: int = DETECT_WORKERS) -> Iterator[tuple[Item, Result]]:
+                 workers: int = DETECT_WORKERS) -> Generator[tuple[Item, Result], None, None]:
     """``(item, detect(item))`` for every item, in order, with up to ``workers`` detections running at once.
 
     ``items`` is read only as far as the detections in flight need (a bag is not read ahead
@@ -45,7 +45,8 @@ def detect_ahead(detect: Callable[[Item], Result], items: Iterable[Item], *,
     return _ahead(detect, iter(items), workers)
 
 
-def _ahead(detect: Callable[[Item], Result], source: Iterator[Item], workers: int) -> Iterator[tuple[Item, Result]]:
+def _ahead(detect: Callable[[Item], Result], source: Iterator[Item],
+           workers: int) -> Generator[tuple[Item, Result], None, None]:
     pending: deque[tuple[Item, Future[Result]]] = deque()
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="applefit-detect") as pool:
 
