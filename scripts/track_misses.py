@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from applefit.bag import BagReader
-from applefit.detect import BUNDLED_VERIFY, Detector, VerifyModel
+from applefit.detect import BUNDLED_VERIFY, Detector, VerifyModel, load_detect_config
 from applefit.pipeline import duplicate_masks
 from applefit.pipeline.truth import countable_truth
 from applefit.training.evaluate import mask_iou
@@ -75,7 +75,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("bags", type=Path, nargs="+")
     args = ap.parse_args()
-    defaults = Detector.from_config(threads=1).config
+    defaults = load_detect_config(None)
     raw = Detector.from_config(threads=1, verify="off", conf=0.05, use_pose=False)
     verifier = VerifyModel(BUNDLED_VERIFY, threads=1)
     for bag in args.bags:

@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
     bags = find_bags(specs)
     options = BatchOptions(mode=args.masks, config_path=args.config, topics=single.topics_of(args),
                            sync=single.sync_of(args), images=not args.no_images, image_every=args.image_every,
-                           max_frames=args.max_frames, detect_workers=args.detect_workers or 1)
+                           max_frames=args.max_frames,
+                           detect_workers=1 if args.detect_workers is None else args.detect_workers)
     out = Path(args.out) if args.out else Path("out") / "season"
     summary = run_bags(bags, out, options=options, workers=args.workers or 0, dask_address=args.dask,
                        force=args.force, progress=not args.quiet)

@@ -60,6 +60,7 @@ def run_one(args: argparse.Namespace, bag: str) -> int:
     out = Path(args.out) if args.out else Path("out") / f"run_{Path(bag).name.split('.')[0]}"
     summary = run_bag(bag, out, mode=args.masks, topics=topics_of(args), sync=sync_of(args), config_path=args.config,
                       images=not args.no_images, image_every=args.image_every, max_frames=args.max_frames,
-                      progress=not args.quiet, detect_workers=args.detect_workers or DETECT_WORKERS)
+                      progress=not args.quiet,
+                      detect_workers=DETECT_WORKERS if args.detect_workers is None else args.detect_workers)
     print(summary.text())
     return 0

@@ -168,11 +168,6 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = MeasureMode.MODEL, 
         raise ModelError(f"{exc}{hint}") from None
     tracker = tracker or TrackerConfig.load(None if config_path is None else str(config_path))
     processor = FrameProcessor(measure, AppleTracker(tracker))
-    summary = RunSummary(bag=str(bag), out=str(out),
-                         mode="ground-truth masks" if mode == MeasureMode.GT else "detection models")
-    truth_ids: Counter[int] = Counter()  # ground-truth apple -> frames it was countable in (detector aside)
-    outputs = RunOutputs(out, images=images, image_every=image_every, results_bag=results_bag)
-    bar = Progress(reader.message_count, enabled=progress)
     gt_topic = topics.ground_truth
 
     def read() -> Iterator[tuple[BagFrame, int]]:
@@ -181,10 +176,18 @@ def run_bag(bag: str | Path, out: str | Path, *, mode: str = MeasureMode.MODEL, 
             yield frame, sum(reader.stats.messages.values()) - reader.stats.messages[gt_topic]
             frame = next(frames, None)
 
+    # Built here, before any output exists: a bad detect_workers fails at once.
+    detected = detect_ahead(lambda item: processor.detect(item[0]), read(), workers=detect_workers)
+
     def read_ahead() -> Iterator[tuple[BagFrame, Measurement, int]]:
-        for (frame, done), found in detect_ahead(lambda item: processor.detect(item[0]), read(),
-                                                 workers=detect_workers):
+        for (frame, done), found in detected:
             yield frame, found, done
+
+    summary = RunSummary(bag=str(bag), out=str(out),
+                         mode="ground-truth masks" if mode == MeasureMode.GT else "detection models")
+    truth_ids: Counter[int] = Counter()  # ground-truth apple -> frames it was countable in (detector aside)
+    outputs = RunOutputs(out, images=images, image_every=image_every, results_bag=results_bag)
+    bar = Progress(reader.message_count, enabled=progress)
 
     # Reading, detection (detect_workers frames at once), geometry + tracking, and writing overlap
     # in threads (cv2, numpy, zlib and onnxruntime release the GIL); results are still written in

@@ -9,6 +9,7 @@ import pytest
 
 from applefit.bag import APPLE_ARRAY, iter_messages
 from applefit.cli import main
+from applefit.errors import InputError
 from applefit.pipeline.run import MARKERS_TOPIC, POSES_TOPIC, RESULTS_TOPIC, run_bag
 from applefit.results import THESIS_COLUMNS, read_apples_csv
 from applefit.synth import write_synthetic_bag
@@ -98,6 +99,12 @@ def test_truncated_bag_keeps_the_frames_before_the_damage(bag, tmp_path, capsys)
     assert FRAMES // 3 <= len(frames) < FRAMES
     assert frames == set(range(len(frames)))
     assert len(list(iter_messages(tmp_path / "o" / "results.mcap", {RESULTS_TOPIC}))) == len(frames)
+
+
+def test_a_bad_detect_workers_fails_before_writing(bag, tmp_path):
+    with pytest.raises(InputError, match="workers must be >= 1"):
+        run_bag(bag[0], tmp_path / "o", mode="gt", progress=False, detect_workers=0)
+    assert not (tmp_path / "o").exists()
 
 
 def test_bag_without_camera_topics_fails_before_writing(tmp_path, capsys):
