@@ -16,6 +16,7 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
 import sys
 import threading
 import time
@@ -33,6 +34,8 @@ from applefit.pipeline import Measure, MeasureMode, make_measure, run_bag
 
 #: Where a bag's folder is written before it is complete (renamed into place when it is).
 STAGING = ".partial"
+#: The reason given for a bag that an interrupted batch did not finish.
+INTERRUPTED = "interrupted before it finished"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,8 +106,13 @@ class BatchSummary:
 
 _MEASURES: dict[tuple[str, str | None], Measure] = {}
 _MEASURES_LOCK = threading.Lock()
-#: "frames": the frames measured by this process's bags (a shared counter in local workers; None elsewhere).
-_SHARED: dict[str, Any] = {"frames": None}
+#: "frames": the frames measured by this process's bags (a shared counter in local workers; None elsewhere);
+#: "stop": set by the batch process when it is interrupted (local workers; None elsewhere).
+_SHARED: dict[str, Any] = {"frames": None, "stop": None}
+
+
+class _Stopped(Exception):
+    """The batch was interrupted: this worker's bag stops at its next frame."""
 
 
 def _measure(options: BatchOptions) -> Measure:
@@ -116,11 +124,18 @@ def _measure(options: BatchOptions) -> Measure:
         return _MEASURES[key]
 
 
+def _stop_requested() -> bool:
+    stop = _SHARED["stop"]
+    return stop is not None and bool(stop.is_set())
+
+
 def _count_frame() -> None:
     counter = _SHARED["frames"]
     if counter is not None:
         with counter.get_lock():
             counter.value += 1
+    if _stop_requested():
+        raise _Stopped
 
 
 def process_bag(bag: str, out: str, options: BatchOptions) -> BagOutcome:
@@ -128,6 +143,8 @@ def process_bag(bag: str, out: str, options: BatchOptions) -> BagOutcome:
     final = Path(out)
     staging = final.parent / STAGING / final.name
     t0 = time.monotonic()
+    if _stop_requested():
+        return BagOutcome(bag, final.name, str(final), "failed", error=INTERRUPTED)
     if staging.exists():
         shutil.rmtree(staging)  # what an interrupted or failed attempt left
     staging.parent.mkdir(parents=True, exist_ok=True)
@@ -136,6 +153,8 @@ def process_bag(bag: str, out: str, options: BatchOptions) -> BagOutcome:
                           config_path=options.config_path, images=options.images, image_every=options.image_every,
                           max_frames=options.max_frames, progress=False, measure=_measure(options),
                           on_frame=_count_frame, detect_workers=options.detect_workers)
+    except _Stopped:
+        return BagOutcome(bag, final.name, str(final), "failed", seconds=time.monotonic() - t0, error=INTERRUPTED)
     except Exception as exc:  # noqa: BLE001 - one bad bag is reported with its reason; the batch goes on
         return BagOutcome(bag, final.name, str(final), "failed", seconds=time.monotonic() - t0,
                           error=f"{type(exc).__name__}: {exc}")
@@ -152,8 +171,14 @@ def _opencv_threads(n: int) -> None:
     cv2.setNumThreads(n)
 
 
-def _init_worker(counter: Any, cv_threads: int) -> None:
+def _init_worker(counter: Any, stop: Any, cv_threads: int) -> None:
+    # Ctrl-C is the batch process's to handle: it reaches the whole process group, and a
+    # worker that took it itself could lose it (between two bags it would only fail the
+    # result it was sending) and measure the next bag to its end. The batch process sets
+    # ``stop`` instead, which every worker reads at each frame.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _SHARED["frames"] = counter
+    _SHARED["stop"] = stop
     _opencv_threads(cv_threads)
 
 
@@ -247,8 +272,7 @@ def run_bags(bags: Sequence[str | Path], out: str | Path, *, options: BatchOptio
         interrupted = True
     for i in range(len(paths)):
         if outcomes[i] is None:
-            outcomes[i] = BagOutcome(str(paths[i]), names[i], str(root / names[i]), "failed",
-                                     error="interrupted before it finished")
+            outcomes[i] = BagOutcome(str(paths[i]), names[i], str(root / names[i]), "failed", error=INTERRUPTED)
     final = [o for o in outcomes if o is not None]
     season = write_season(root, [(o.name, Path(o.out)) for o in final if o.status in ("done", "skipped")])
     return BatchSummary(str(root), final, n_workers, scheduler, time.monotonic() - t0, season, interrupted)
@@ -260,9 +284,10 @@ def _run_local(jobs: list[tuple[int, str, str]], options: BatchOptions, workers:
     # onnxruntime, open3d) in whatever state they were, and can hang in them.
     context = multiprocessing.get_context("spawn")
     counter = context.Value("q", 0)
+    stop = context.Event()
     cv_threads = max(1, (os.cpu_count() or 1) // workers)
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                             initargs=(counter, cv_threads)) as pool:
+                             initargs=(counter, stop, cv_threads)) as pool:
         pending: dict[Future[BagOutcome], tuple[int, str, str]] = {
             pool.submit(process_bag, bag, out, options): (i, bag, out) for i, bag, out in jobs}
         t0, last = time.monotonic(), 0.0
@@ -282,11 +307,13 @@ def _run_local(jobs: list[tuple[int, str, str]], options: BatchOptions, workers:
                                  f"{counter.value / max(now - t0, 1e-9):.1f} frames/s\n")
                     stream.flush()
         except KeyboardInterrupt:
+            stop.set()  # the running bags stop at their next frame, the queued ones before they start
             pool.shutdown(wait=True, cancel_futures=True)
             # A bag whose worker finished before the interrupt, but that the loop above had not yet seen
             # (it polls once a second), is finished: keep it, so that it enters the season files.
             for fut, (i, _, _) in pending.items():
-                if fut.done() and not fut.cancelled() and fut.exception() is None:
+                if fut.done() and not fut.cancelled() and fut.exception() is None \
+                        and fut.result().error != INTERRUPTED:
                     finish(i, fut.result())
             raise
 

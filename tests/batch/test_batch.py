@@ -137,7 +137,8 @@ def test_the_worker_environment_sets_the_recommended_dask_config() -> None:
     assert dask.config.get("distributed.admin.tick.interval") == "20ms"  # Dask's own default, outside
 
 
-def test_ctrl_c_stops_the_batch_and_keeps_the_finished_bags(tmp_path: Path) -> None:
+@pytest.mark.parametrize("to", ["process group", "batch process only"])
+def test_ctrl_c_stops_the_batch_and_keeps_the_finished_bags(tmp_path: Path, to: str) -> None:
     import os
     import signal
     import subprocess
@@ -159,7 +160,12 @@ def test_ctrl_c_stops_the_batch_and_keeps_the_finished_bags(tmp_path: Path) -> N
             assert proc.poll() is None, proc.communicate()[0]
             time.sleep(0.05)
         assert (out / "a_short" / "summary.json").exists(), "the first bag did not finish"
-        os.killpg(proc.pid, signal.SIGINT)
+        # A terminal's Ctrl-C reaches every process of the group; `kill -INT` only the batch
+        # process: either way the worker stops within a frame instead of finishing its bag.
+        if to == "process group":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGINT)
         text, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
