@@ -177,7 +177,7 @@ def _check_outputs(received: list[str], outputs: dict[str, list[Any]]) -> None:
             ez = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
             assert np.allclose(ez, [a["axis_x"], a["axis_y"], a["axis_z"]], atol=1e-6)
             matched += 1
-    assert matched >= 10
+    assert matched >= 10, (matched, len(poses), len(docs))
     assert outputs["debug"]
     assert outputs["debug"][0].encoding == "rgb8"
     assert (outputs["debug"][0].width, outputs["debug"][0].height) == (640, 480)
@@ -209,18 +209,22 @@ def _publish_garbage_then_the_bag(ctx, bag_path: Path, topics, received: list[st
         latched = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         truth = node.create_publisher(String, topics.ground_truth, latched)
-        node.create_subscription(String, "/apple_estimator/apples_json", lambda m: received.append(m.data), reliable)
-        node.create_subscription(MarkerArray, "/apple_estimator/markers", outputs["markers"].append, reliable)
-        node.create_subscription(PoseArray, "/apple_estimator/poses", outputs["poses"].append, reliable)
-        node.create_subscription(Image, "/apple_estimator/debug_image", outputs["debug"].append, reliable)
+        subs = [node.create_subscription(String, "/apple_estimator/apples_json", lambda m: received.append(m.data),
+                                         reliable),
+                node.create_subscription(MarkerArray, "/apple_estimator/markers", outputs["markers"].append, reliable),
+                node.create_subscription(PoseArray, "/apple_estimator/poses", outputs["poses"].append, reliable),
+                node.create_subscription(Image, "/apple_estimator/debug_image", outputs["debug"].append, reliable)]
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
+        # Every output matched to its reader before the first frame (volatile durability: what the node
+        # publishes before a reader has matched is lost, and on a loaded machine endpoints match seconds apart).
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not (
                 color.get_subscription_count() and truth.get_subscription_count()
-                and node.count_publishers("/apple_estimator/apples_json")):
+                and all(sub.get_publisher_count() for sub in subs)):
             ex.spin_once(timeout_sec=0.1)
         assert color.get_subscription_count() >= 1, log.read_text()
+        assert all(sub.get_publisher_count() for sub in subs), log.read_text()
         ex.spin_once(timeout_sec=0.5)
         msgs = [to_ros(m) for _, _, _, m in iter_messages(bag_path)]
         first = next(m for m in msgs if isinstance(m, Image) and m.encoding == "rgb8")
@@ -252,6 +256,10 @@ def _publish_garbage_then_the_bag(ctx, bag_path: Path, topics, received: list[st
             ex.spin_once(timeout_sec=0.02)
         deadline = time.monotonic() + 20
         while len(received) < 15 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+        # The markers and poses of the frames received so far follow their JSON result.
+        deadline = time.monotonic() + 10
+        while min(len(outputs["markers"]), len(outputs["poses"])) < len(received) and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.1)
         node.destroy_publisher(clash)
     finally:
