@@ -295,11 +295,12 @@ def _run_local(jobs: list[tuple[int, str, str]], options: BatchOptions, workers:
             while pending:
                 done, _ = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
                 for fut in done:
-                    i, bag, out = pending.pop(fut)
+                    i, bag, out = pending[fut]
                     try:
                         finish(i, fut.result())
                     except Exception as exc:  # noqa: BLE001 - a worker that died (killed, out of memory)
                         finish(i, BagOutcome(bag, Path(out).name, out, "failed", error=f"{type(exc).__name__}: {exc}"))
+                    del pending[fut]  # only once recorded: a Ctrl-C in between finds it below
                 now = time.monotonic()
                 if stream is not None and now - last >= 10.0:
                     last = now

@@ -68,11 +68,12 @@ def _node_path(bag: Path, tmp_path: Path) -> dict[int, list[dict[str, Any]]]:
                 doc = json.loads(msg.data)
                 received[int(doc["stamp_ns"])] = [{k: a[k] for k in FIELDS} for a in doc["apples"]]
 
-            node.create_subscription(String, "/apple_estimator/apples_json", on_json, 100)
+            sub = node.create_subscription(String, "/apple_estimator/apples_json", on_json, 100)
             executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
             executor.add_node(node)
             deadline = time.monotonic() + 60
-            while node.count_publishers("/apple_estimator/apples_json") < 1 and time.monotonic() < deadline:
+            # Matched to this reader (not only seen in the graph): a result sent before would be lost.
+            while sub.get_publisher_count() < 1 and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.1)
             # Half speed and a deep queue: the node measures every frame instead of dropping the oldest.
             play = start("applefit_ros.bag_player", {"bag": bag, "rate": 0.5, "wait_for_subscribers": 1,

@@ -203,17 +203,17 @@ def test_apples_and_full_data_equal_apples_json_for_the_same_frames(bag, tmp_pat
             topics = {"json": (String, "/apple_estimator/apples_json"),
                       "apples": (msgs.AppleArray, "/apple_estimator/apples"),
                       "full_data": (msgs.AppleData, "/apple_estimator/full_data")}
-            for key, (msgtype, topic) in topics.items():
-                node.create_subscription(msgtype, topic, keep(key), reliable)
+            subs = [node.create_subscription(msgtype, topic, keep(key), reliable)
+                    for key, (msgtype, topic) in topics.items()]
             ex = SingleThreadedExecutor(context=ctx)
             ex.add_node(node)
             try:
+                # Each of the estimator's publishers matched to its reader here, not only seen in the graph:
+                # a frame published before one of them matched would be missing from that topic alone.
                 deadline = time.monotonic() + 30
-                while time.monotonic() < deadline and not all(node.count_publishers(t) for _, t in topics.values()):
+                while time.monotonic() < deadline and not all(sub.get_publisher_count() for sub in subs):
                     ex.spin_once(timeout_sec=0.1)
-                assert all(node.count_publishers(t) for _, t in topics.values()), logs["est"].read_text()
-                for _ in range(10):  # let the estimator's publishers match this node's subscriptions too
-                    ex.spin_once(timeout_sec=0.05)
+                assert all(sub.get_publisher_count() for sub in subs), logs["est"].read_text()
                 play = start("applefit_ros.bag_player", {"bag": bag.path, "wait_for_subscribers": 1,
                                                          "wait_timeout_s": 20.0}, env, logs["play"])
                 deadline = time.monotonic() + 60
