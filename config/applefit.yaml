@@ -57,6 +57,7 @@ tracker:
   merge_radius_factor: 1.0     # two detections of a frame with 3D centers closer than this x radius: one apple in pieces
   scene_motion: true           # predict tracks with the median velocity of all (apples hang still, the camera moves)
   velocity_alpha: 0.5          # smoothing of the per-track velocity (camera motion)
+  low_conf: 0.1                # detections from this score up to detect.conf only extend tracks (second round), start none
 
 detect:
   # applefit.detect.DetectConfig: YOLO segmentation + keypoints on onnxruntime (Pipeline)

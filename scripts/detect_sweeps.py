@@ -8,7 +8,9 @@
    at least 50 % visible, found with mask IoU >= 0.5).
 
     .venv/bin/python scripts/detect_sweeps.py [--seg SEG.onnx] [--pose POSE.onnx | --keypoint-model KP.onnx]
-    (default: the bundled segmentation and keypoint models; --pose: keypoints from that pose model)
+        [--conf C] [--first-seed S --frames N]
+    (default: the bundled segmentation and keypoint models; --pose: keypoints from that pose model; --conf: the
+    pipeline's detect.conf; --first-seed 120000 --frames 400: the validation frames, where settings are chosen)
 """
 
 from __future__ import annotations
@@ -32,12 +34,13 @@ KPT_THRESHOLDS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
 AXIS_KPT_THRESHOLDS = (0.3, 0.4, 0.45, 0.5, 0.6)
 
 
-def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int = 100) -> None:
+def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int = 100, *,
+                         first_seed: int = TEST_SEED) -> None:
     stats = {c: RecallStats() for c in SCORE_THRESHOLDS}
     full = RecallStats()
     rows = []
     for i in range(n_frames):
-        f = render_frame(TEST_SEED + i)
+        f = render_frame(first_seed + i)
         found = pipe.detect(RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics))
         full.add(Detections(boxes=found.boxes, scores=found.scores, classes=np.zeros(len(found), np.int64),
                             masks=found.masks), f.masks, whole_visible(f))
@@ -63,7 +66,8 @@ def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int
     print(f"pipeline detections (conf {pipe.detector.config.conf}, verifier "
           f"{'on' if pipe.detector.verify_model is not None else 'off'}, duplicates dropped): box recall "
           f"{full.box_recall:.3f} mask recall {full.mask_recall:.3f} precision {full.precision:.3f} "
-          f"({full.false_positives} of {full.n_detections} on no apple's box) n {full.n_truth}")
+          f"({full.false_positives} of {full.n_detections} on no apple's box) n {full.n_truth}, "
+          f"median mask IoU {np.median(full.mask_ious):.3f}")
     a = np.concatenate(rows)
     visible, conf = a[:, 1] > 0, a[:, 2]
     print(f"keypoints {len(a)}, visible fraction {visible.mean():.3f}")
@@ -100,8 +104,8 @@ def crop_keypoints(pipe: Pipeline, f: Frame, vis: np.ndarray) -> np.ndarray:
     return np.array(out, dtype=float).reshape(-1, 3)
 
 
-def axis_against_kpt_conf(pipe: Pipeline, n_frames: int = 80) -> None:
-    frames = [render_frame(TEST_SEED + i) for i in range(n_frames)]
+def axis_against_kpt_conf(pipe: Pipeline, n_frames: int = 80, *, first_seed: int = TEST_SEED) -> None:
+    frames = [render_frame(first_seed + i) for i in range(n_frames)]
     detector = pipe.detector
     base = detector.config
     for th in AXIS_KPT_THRESHOLDS:
@@ -134,6 +138,10 @@ def main() -> None:
     ap.add_argument("--keypoint-model", type=Path, default=BUNDLED_KEYPOINTS)
     ap.add_argument("--verify", choices=("on", "off"), default="on", help="the apple verifier (default on)")
     ap.add_argument("--no-axis", action="store_true", help="skip the 3D axis sweep (3.)")
+    ap.add_argument("--conf", type=float, default=None, help="the pipeline's detect.conf (default: its default)")
+    ap.add_argument("--first-seed", type=int, default=TEST_SEED,
+                    help=f"first frame seed (default {TEST_SEED}, the test frames; 120000: the validation frames)")
+    ap.add_argument("--frames", type=int, default=200, help="frames for 1. (default 200)")
     args = ap.parse_args()
     if args.pose is not None:
         pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), pose_model=str(args.pose.resolve()),
@@ -141,9 +149,11 @@ def main() -> None:
     else:
         pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), verify=args.verify,
                                     keypoint_model=str(args.keypoint_model.resolve()))
-    recall_and_keypoints(pipe)
+    if args.conf is not None:
+        pipe.detector.config = dataclasses.replace(pipe.detector.config, conf=args.conf)
+    recall_and_keypoints(pipe, args.frames, first_seed=args.first_seed)
     if not args.no_axis:
-        axis_against_kpt_conf(pipe)
+        axis_against_kpt_conf(pipe, first_seed=args.first_seed)
 
 
 if __name__ == "__main__":

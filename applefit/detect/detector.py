@@ -194,9 +194,10 @@ class Detector:
             verify = VerifyModel(_model_path(cfg.verify_model, BUNDLED_VERIFY, base), threads=cfg.threads)
         return cls(seg, pose, keypoint_model=keypoints, verify_model=verify, config=cfg)
 
-    def detect(self, rgb: np.ndarray) -> AppleDetections:
+    def detect(self, rgb: np.ndarray, *, conf: float | None = None) -> AppleDetections:
         """Masks and keypoints of the apples in ``rgb`` ((H, W, 3) uint8 in ``config.channels`` order).
 
+        ``conf``: the segmentation score threshold for this call (default ``config.conf``).
         An image much larger than the model input is also cut into windows (``config.tiles``);
         then ``pose`` holds every window's pose detections in image pixels, and ``pose_index``
         points into it. With a keypoint model the keypoints come from each mask's crop of the
@@ -204,10 +205,11 @@ class Detector:
         """
         check_image(rgb, name="rgb")
         windows = self.windows(rgb.shape[1], rgb.shape[0])
+        conf = self.config.conf if conf is None else float(conf)
         if len(windows) == 1:
-            found = self._detect_window(rgb)
+            found = self._detect_window(rgb, conf)
         else:
-            parts = [self._detect_window(np.ascontiguousarray(rgb[y0:y1, x0:x1])) for x0, y0, x1, y1 in windows]
+            parts = [self._detect_window(np.ascontiguousarray(rgb[y0:y1, x0:x1]), conf) for x0, y0, x1, y1 in windows]
             found = _merge_windows(parts, windows, rgb.shape[:2])
         cut = None
         if self.verify_model is not None:
@@ -245,7 +247,7 @@ class Detector:
         assert not isinstance(grid, str)
         return [whole, *tile_windows(width, height, grid, overlap=c.tile_overlap)]
 
-    def _detect_window(self, rgb: np.ndarray) -> AppleDetections:
+    def _detect_window(self, rgb: np.ndarray, conf: float) -> AppleDetections:
         """The segmentation model (and the pose model, matched per mask) on one image or window."""
         c = self.config
         rect = c.letterbox == "auto"  # the config decides, also for models built outside from_config
@@ -257,7 +259,7 @@ class Detector:
                     self._pose_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="applefit-pose")
             pending = self._pose_thread.submit(pose_model.predict, rgb, channels=c.channels, conf=c.pose_conf,
                                                iou=c.iou, max_det=c.max_det, rect=rect)
-        seg = self.seg_model.predict(rgb, channels=c.channels, conf=c.conf, iou=c.iou, max_det=c.max_det, rect=rect)
+        seg = self.seg_model.predict(rgb, channels=c.channels, conf=conf, iou=c.iou, max_det=c.max_det, rect=rect)
         assert seg.masks is not None  # a segment model always decodes masks
         n = len(seg)
         pose = None

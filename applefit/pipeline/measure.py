@@ -74,9 +74,17 @@ class Measurement:
 
 
 class Measure(Protocol):
-    """From a frame to its measured apples, in two halves (see the module docstring)."""
+    """From a frame to its measured apples, in two halves (see the module docstring).
 
-    def detect(self, frame: FrameLike) -> Measurement: ...
+    ``detect(frame, min_score=...)`` also returns detections scoring from ``min_score`` up to
+    ``score_threshold`` (a tracker uses them to extend its tracks); ``score_threshold`` is the
+    score from which a detection counts by itself (0 where every detection does).
+    """
+
+    @property
+    def score_threshold(self) -> float: ...
+
+    def detect(self, frame: FrameLike, *, min_score: float | None = None) -> Measurement: ...
 
     def estimate(self, frame: FrameLike, found: Measurement) -> Measurement: ...
 
@@ -127,9 +135,18 @@ class Pipeline:
         detector = Detector.from_config(path, **detect_overrides)
         return cls(detector, geometry=load_section(GeometryConfig, "geometry", path))
 
-    def detect(self, frame: FrameLike) -> Measurement:
-        """Detection (both models), keypoint matching, duplicate removal, truth matching; no geometry."""
-        found = self.detector.detect(frame.rgb)
+    @property
+    def score_threshold(self) -> float:
+        """``detect.conf``: the score from which a detection counts by itself."""
+        return float(self.detector.config.conf)
+
+    def detect(self, frame: FrameLike, *, min_score: float | None = None) -> Measurement:
+        """Detection (both models), keypoint matching, duplicate removal, truth matching; no geometry.
+
+        ``min_score``: keep detections from this score instead of ``detect.conf`` (lower only).
+        """
+        conf = None if min_score is None else min(float(min_score), self.score_threshold)
+        found = self.detector.detect(frame.rgb, conf=conf)
         keep = duplicate_masks(found.masks, found.scores, max_covered=self.max_covered)
         masks = found.masks[keep]
         truth: list[TruthApple | None] = [None] * len(masks)
@@ -177,8 +194,11 @@ class GroundTruthMeasure:
         self.min_visible_fraction = float(min_visible_fraction)
         self.geometry = geometry if geometry is not None else GeometryConfig()
 
-    def detect(self, frame: FrameLike) -> Measurement:
-        """The masks, keypoints and truth of the apples to measure (no geometry yet)."""
+    #: Ground truth has no scores (all 1): every apple counts by itself.
+    score_threshold = 0.0
+
+    def detect(self, frame: FrameLike, *, min_score: float | None = None) -> Measurement:
+        """The masks, keypoints and truth of the apples to measure (no geometry yet); ``min_score`` is unused."""
         gt = frame.ground_truth
         if gt is None:
             raise InputError("ground-truth masks requested but this frame has no ground truth "

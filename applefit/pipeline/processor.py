@@ -86,21 +86,32 @@ class FrameProcessor:
         self.tracker = tracker or AppleTracker()
         self.count = 0
         self.apples = 0
+        # The tracker's second round (applefit.track): detections from tracker.low_conf up to
+        # the detector's own threshold, which only extend tracks.
+        # A measure of one's own written before score_threshold existed counts every detection.
+        self._threshold = float(getattr(measure, "score_threshold", 0.0))
+        low = float(self.tracker.config.low_conf)
+        self._min_score = low if 0 < low < self._threshold else None
 
     def detect(self, frame: FrameLike) -> Measurement:
         """The first half of the measure: what :meth:`__call__` then measures."""
-        return self.measure.detect(frame)
+        if self._min_score is None:
+            return self.measure.detect(frame)
+        return self.measure.detect(frame, min_score=self._min_score)
 
     def __call__(self, frame: FrameLike, found: Measurement | None = None) -> FrameResult:
-        m = self.measure.estimate(frame, found if found is not None else self.measure.detect(frame))
+        m = self.measure.estimate(frame, found if found is not None else self.detect(frame))
         centers = np.array([a.center for a in m.apples], dtype=float).reshape(-1, 3)
         masks = m.masks if len(m.apples) else np.zeros((0, *frame.depth.shape[:2]), dtype=bool)
+        low = np.asarray(m.scores, dtype=float) < self._threshold
         ids = self.tracker.update(frame.stamp_ns, centers, masks, radii=[a.radius for a in m.apples],
                                   scores=[float(x) for x in m.scores],
                                   evidence=[geometry_evidence(a, border_weight=self.tracker.config.border_weight)
-                                            for a in m.apples])
+                                            for a in m.apples], low=low)
         if self.tracker.last_merged:
             m, ids = self._join_pieces(frame, m, ids, self.tracker.last_merged)
+        if 0 in ids:  # low-scoring detections that extend no track are not reported
+            m, ids = _select(m, ids, np.array([i != 0 for i in ids], dtype=bool))
         confirmed = [self.tracker.is_confirmed(i) for i in ids]
         result = FrameResult(self.count, int(frame.stamp_ns), str(frame.frame_id), m, ids, confirmed)
         self.count += 1
@@ -120,12 +131,17 @@ class FrameProcessor:
             one = Measurement([], masks[h][None], m.keypoints[[h]], m.scores[[h]], mask_boxes(masks[h][None]),
                               [m.truth[h]] if len(m.truth) == len(m.masks) else [])
             apples[h] = self.measure.estimate(frame, one).apples[0]
-            apples[h].index = int(h)
-        keep = np.array([j not in merged for j in range(len(ids))], dtype=bool)
-        kept = np.flatnonzero(keep)
-        for new_index, j in enumerate(kept.tolist()):
-            apples[j].index = new_index
-        truth = [m.truth[int(j)] for j in kept] if len(m.truth) == len(m.masks) else list(m.truth)
-        joined = Measurement([apples[int(j)] for j in kept], masks[keep], m.keypoints[keep], m.scores[keep],
-                             mask_boxes(masks[keep]) if keep.any() else m.boxes[keep], truth)
-        return joined, [ids[int(j)] for j in kept]
+        joined = Measurement(apples, masks, m.keypoints, m.scores, m.boxes, m.truth)
+        return _select(joined, ids, np.array([j not in merged for j in range(len(ids))], dtype=bool))
+
+
+def _select(m: Measurement, ids: list[int], keep: np.ndarray) -> tuple[Measurement, list[int]]:
+    """The apples of ``m`` (and their IDs) where ``keep``, renumbered in order; boxes from their masks."""
+    kept = np.flatnonzero(keep)
+    apples = [m.apples[int(j)] for j in kept]
+    for new_index, a in enumerate(apples):
+        a.index = new_index
+    truth = [m.truth[int(j)] for j in kept] if len(m.truth) == len(m.masks) else list(m.truth)
+    selected = Measurement(apples, m.masks[keep], m.keypoints[keep], m.scores[keep],
+                           mask_boxes(m.masks[keep]) if keep.any() else m.boxes[keep], truth)
+    return selected, [ids[int(j)] for j in kept]

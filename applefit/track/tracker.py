@@ -14,7 +14,12 @@ picked once. Per frame:
 
    over the pairs that pass the gate (predicted 3D center within ``gate_m``, widened by
    ``gate_growth_m`` per missed frame, or mask IoU at least ``min_iou``), minimised with
-   the Hungarian method (scipy.optimize.linear_sum_assignment).
+   the Hungarian method (scipy.optimize.linear_sum_assignment). Detections the caller marks
+   *low* (scores under the detector's threshold, down to ``low_conf``) are matched in a second
+   round, to the tracks the others left unmatched, and never start a track: an apple whose
+   score dips for a few frames (half hidden, in shade) keeps its track, while a low-scoring
+   leaf does not become one (ByteTrack's two rounds: Zhang et al., "ByteTrack: Multi-Object
+   Tracking by Associating Every Detection Box", ECCV 2022).
 3. **Survival.** A track survives ``max_missed`` frames without a match; a confirmed track
    whose predicted box center is still inside the image survives ``max_missed_in_view``, so an
    apple hidden behind a leaf for a while keeps its ID, while short false detections and
@@ -76,6 +81,9 @@ class TrackerConfig:
     scene_motion: bool = True
     #: Smoothing of the per-track velocity (0 = constant position, 1 = last displacement only).
     velocity_alpha: float = 0.5
+    #: Detections scoring from this up to ``detect.conf`` extend tracks (second round) but start none;
+    #: 0 or at least ``detect.conf``: no second round. (ultralytics' trackers detect down to 0.1 alike.)
+    low_conf: float = 0.1
 
     def __post_init__(self) -> None:
         if not self.gate_m > 0:
@@ -97,6 +105,8 @@ class TrackerConfig:
             raise ConfigError(f"tracker.merge_radius_factor must be >= 0, got {self.merge_radius_factor}")
         if not 0 <= self.velocity_alpha <= 1:
             raise ConfigError(f"tracker.velocity_alpha must be in [0, 1], got {self.velocity_alpha}")
+        if not 0 <= self.low_conf <= 1:
+            raise ConfigError(f"tracker.low_conf must be in [0, 1], got {self.low_conf}")
 
     @classmethod
     def load(cls, path: str | None = None) -> TrackerConfig:
@@ -203,7 +213,7 @@ class AppleTracker:
 
     def update(self, stamp_ns: int, centers: np.ndarray, masks: np.ndarray | Sequence[np.ndarray],
                radii: Sequence[float] | None = None, *, scores: Sequence[float] | None = None,
-               evidence: Sequence[float] | None = None) -> list[int]:
+               evidence: Sequence[float] | None = None, low: Sequence[bool] | np.ndarray | None = None) -> list[int]:
         """Match this frame's detections to the tracks; returns their IDs in detection order.
 
         ``centers`` (N, 3) metres in the camera frame (NaN rows allowed: then only the
@@ -211,7 +221,8 @@ class AppleTracker:
         merge split detections); ``scores`` (N,) detection scores (default 1);
         ``evidence`` (N,) how much each detection's geometry says it is an apple, -1 (it is
         not) to 1 (it is), 0 where it cannot tell (default all 1: evidence then grows by
-        the scores alone).
+        the scores alone); ``low`` (N,) the detections that only extend tracks (module
+        docstring; default none): a low one that matches no track gets ID 0.
         """
         cfg = self.config
         centers = np.asarray(centers, dtype=float).reshape(-1, 3)
@@ -222,8 +233,10 @@ class AppleTracker:
         r = np.full(n, np.nan) if radii is None else np.asarray(radii, dtype=float).reshape(-1)
         s = np.ones(n) if scores is None else np.asarray(scores, dtype=float).reshape(-1)
         ok = np.ones(n) if evidence is None else np.clip(np.asarray(evidence, dtype=float).reshape(-1), -1.0, 1.0)
-        if len(r) != n or len(s) != n or len(ok) != n:
-            raise InputError(f"tracker: {n} detections but {len(r)} radii, {len(s)} scores, {len(ok)} flags")
+        weak = np.zeros(n, dtype=bool) if low is None else np.asarray(low, dtype=bool).reshape(-1)
+        if len(r) != n or len(s) != n or len(ok) != n or len(weak) != n:
+            raise InputError(f"tracker: {n} detections but {len(r)} radii, {len(s)} scores, {len(ok)} evidence "
+                             f"factors, {len(weak)} low flags")
         self.frames += 1
         parent = split_groups(centers, r, s, factor=cfg.merge_radius_factor)
         self.last_merged = {int(j): int(parent[j]) for j in range(n) if parent[j] != j}
@@ -232,7 +245,8 @@ class AppleTracker:
         group_masks = masks[heads].copy() if n else masks
         for j, p in self.last_merged.items():
             group_masks[int(np.searchsorted(heads, p))] |= masks[j]
-        head_ids = self._assign(stamp_ns, centers[heads], group_masks, r[heads], s[heads], ok[heads])
+        # A group is low when its best member is: a low piece of a strong detection follows it.
+        head_ids = self._assign(stamp_ns, centers[heads], group_masks, r[heads], s[heads], ok[heads], weak[heads])
         ids = [0] * n
         for k, h in enumerate(heads):
             ids[int(h)] = head_ids[k]
@@ -241,8 +255,7 @@ class AppleTracker:
         return ids
 
     def _assign(self, stamp_ns: int, centers: np.ndarray, masks: np.ndarray, radii: np.ndarray,
-                scores: np.ndarray, evidence: np.ndarray) -> list[int]:
-        cfg = self.config
+                scores: np.ndarray, evidence: np.ndarray, low: np.ndarray) -> list[int]:
         n = len(centers)
         boxes = [_box(m) for m in masks]
         areas = [int(np.count_nonzero(m)) for m in masks]
@@ -250,40 +263,25 @@ class AppleTracker:
         m = len(self.tracks)
         matched_tracks: set[int] = set()
         if n and m:
-            dt = np.array([(stamp_ns - t.last_stamp_ns) * 1e-9 for t in self.tracks])
-            vel = np.stack([t.velocity for t in self.tracks])
-            if self._scene_velocity is not None:
-                # Apples hang still: every track moves with the camera, whose motion the median
-                # over the tracks measures better than a track's own few noisy centers.
-                vel = np.broadcast_to(self._scene_velocity, vel.shape)
-            pred = np.stack([t.center for t in self.tracks]) + vel * dt[:, None]
-            dist = np.linalg.norm(pred[:, None, :] - centers[None, :, :], axis=2)  # (m, n), NaN if unknown
-            iou = np.zeros((m, n))
-            for i, t in enumerate(self.tracks):
-                if t.mask is None:
+            allowed, near, cost, pred = self._costs(stamp_ns, centers, masks, boxes, areas)
+            # First round: the detections that count by themselves; second: the low ones, to the tracks left.
+            for round_cols in (np.flatnonzero(~low), np.flatnonzero(low)):
+                free = np.array([i for i in range(m) if i not in matched_tracks], dtype=np.int64)
+                if not len(round_cols) or not len(free):
                     continue
-                area_t = int(np.count_nonzero(t.mask))
-                for j in range(n):
-                    iou[i, j] = _iou(t.mask, t.box, masks[j], boxes[j], area_t, areas[j])
-            gate = cfg.gate_m + cfg.gate_growth_m * np.array([t.missed for t in self.tracks], dtype=float)
-            near = np.nan_to_num(dist, nan=np.inf) <= gate[:, None]
-            allowed = near | (iou >= cfg.min_iou)
-            dist_term = np.where(np.isfinite(dist), np.nan_to_num(dist, nan=0.0) / gate[:, None], 1.0)
-            cost = cfg.center_weight * dist_term + cfg.mask_weight * (1.0 - iou)
-            big = 1e6
-            cost = np.where(allowed, cost, big)
-            rows, cols = linear_sum_assignment(cost)
-            for i, j in zip(rows, cols, strict=True):
-                if not allowed[i, j]:
-                    continue
-                t = self.tracks[i]
-                # A match made by the mask alone (no center, or one far off the prediction: a depth
-                # glitch) does not move the 3D state: the track coasts along its prediction.
-                center = centers[j] if near[i, j] else pred[i]
-                self._update_track(t, stamp_ns, center, bool(near[i, j]), masks[j], boxes[j], float(radii[j]))
-                self._add_evidence(t, float(scores[j]), float(evidence[j]))
-                ids[j] = t.track_id
-                matched_tracks.add(i)
+                sub = cost[np.ix_(free, round_cols)]
+                for a, b in zip(*linear_sum_assignment(sub), strict=True):
+                    i, j = int(free[a]), int(round_cols[b])
+                    if not allowed[i, j]:
+                        continue
+                    t = self.tracks[i]
+                    # A match made by the mask alone (no center, or one far off the prediction: a depth
+                    # glitch) does not move the 3D state: the track coasts along its prediction.
+                    center = centers[j] if near[i, j] else pred[i]
+                    self._update_track(t, stamp_ns, center, bool(near[i, j]), masks[j], boxes[j], float(radii[j]))
+                    self._add_evidence(t, float(scores[j]), float(evidence[j]))
+                    ids[j] = t.track_id
+                    matched_tracks.add(i)
         for i, t in enumerate(self.tracks):
             if i not in matched_tracks:
                 t.missed += 1
@@ -291,7 +289,7 @@ class AppleTracker:
         shape = masks.shape[1:] if n else None
         self.tracks = [t for t in self.tracks if t.missed <= self._allowed_missed(t, stamp_ns, shape)]
         for j in range(n):
-            if ids[j]:
+            if ids[j] or low[j]:
                 continue
             t = Track(track_id=self._next_id, center=centers[j].copy(), velocity=np.zeros(3), mask=masks[j].copy(),
                       box=boxes[j], last_stamp_ns=int(stamp_ns))
@@ -302,6 +300,34 @@ class AppleTracker:
             self._add_evidence(t, float(scores[j]), float(evidence[j]))
             ids[j] = t.track_id
         return ids
+
+    def _costs(self, stamp_ns: int, centers: np.ndarray, masks: np.ndarray, boxes: list[Box],
+           areas: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(tracks, detections): which pairs may match, which are near in 3D, their costs; and the predicted centers."""
+        cfg = self.config
+        n, m = len(centers), len(self.tracks)
+        dt = np.array([(stamp_ns - t.last_stamp_ns) * 1e-9 for t in self.tracks])
+        vel = np.stack([t.velocity for t in self.tracks])
+        if self._scene_velocity is not None:
+            # Apples hang still: every track moves with the camera, whose motion the median
+            # over the tracks measures better than a track's own few noisy centers.
+            vel = np.broadcast_to(self._scene_velocity, vel.shape)
+        pred = np.stack([t.center for t in self.tracks]) + vel * dt[:, None]
+        dist = np.linalg.norm(pred[:, None, :] - centers[None, :, :], axis=2)  # (m, n), NaN if unknown
+        iou = np.zeros((m, n))
+        for i, t in enumerate(self.tracks):
+            if t.mask is None:
+                continue
+            area_t = int(np.count_nonzero(t.mask))
+            for j in range(n):
+                iou[i, j] = _iou(t.mask, t.box, masks[j], boxes[j], area_t, areas[j])
+        gate = cfg.gate_m + cfg.gate_growth_m * np.array([t.missed for t in self.tracks], dtype=float)
+        near = np.nan_to_num(dist, nan=np.inf) <= gate[:, None]
+        allowed = near | (iou >= cfg.min_iou)
+        dist_term = np.where(np.isfinite(dist), np.nan_to_num(dist, nan=0.0) / gate[:, None], 1.0)
+        cost = cfg.center_weight * dist_term + cfg.mask_weight * (1.0 - iou)
+        cost = np.where(allowed, cost, 1e6)
+        return allowed, near, cost, pred
 
     def _allowed_missed(self, t: Track, stamp_ns: int, shape: tuple[int, ...] | None) -> int:
         """How many missed frames this track may have: longer for a confirmed apple still in view."""

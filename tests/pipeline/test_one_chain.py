@@ -1,4 +1,4 @@
-"""One chain: the demo's call (``Pipeline.process`` on arrays) and the live node give identical apples.
+"""One chain: the demo's (``applefit run``'s) measure-and-track step and the live node give identical apples.
 
 The node runs for real (rclpy on loopback, its own domain), fed by the bag player; its
 ``~/apples_json`` documents carry every float exactly (JSON keeps ``repr`` digits), so the
@@ -40,16 +40,33 @@ def _json_value(x: Any) -> Any:
 
 
 def _demo_path(bag: Path) -> dict[int, list[dict[str, Any]]]:
-    """Per color stamp, the apples as the demo measures them: ``Pipeline.process(rgb, depth, K)``."""
-    from applefit.pipeline import FrameResult, Measurement
+    """Per color stamp, the apples as the demo measures them: ``FrameProcessor`` (measure, then track) per frame."""
+    from applefit.pipeline import FrameProcessor
+    from applefit.track import AppleTracker
 
-    pipeline = Pipeline.from_config()
+    processor = FrameProcessor(Pipeline.from_config(), AppleTracker())
     out = {}
     for frame in BagReader(bag).frames():
-        m: Measurement = pipeline.process(frame.rgb, frame.depth, frame.intrinsics, depth_scale=frame.depth_scale)
-        rows = FrameResult(0, frame.stamp_ns, frame.frame_id, m, ids=[0] * len(m.apples)).rows()
+        rows = processor(frame).rows()
         out[frame.stamp_ns] = [{k: _json_value(r[k]) for k in FIELDS} for r in rows]
     return out
+
+
+def test_a_single_frame_call_measures_the_strong_detections_as_the_tracked_chain(tmp_path: Path) -> None:
+    from applefit.pipeline import FrameResult
+
+    bag = tmp_path / "row.mcap"
+    write_synthetic_bag(bag, frames=FRAMES, fps=5, speed_mps=0.2, renderer="treerow", seed=31)
+    pipeline = Pipeline.from_config()
+    tracked = _demo_path(bag)
+    for frame in BagReader(bag).frames():
+        m = pipeline.process(frame.rgb, frame.depth, frame.intrinsics, depth_scale=frame.depth_scale)
+        single = [{k: _json_value(r[k]) for k in FIELDS}
+                  for r in FrameResult(0, frame.stamp_ns, frame.frame_id, m, ids=[0] * len(m.apples)).rows()]
+        # The tracked chain also reports weaker detections that extend a track (applefit.track);
+        # the others are the single-frame call's, measured alike.
+        strong = [a for a in tracked[frame.stamp_ns] if a["score"] >= pipeline.score_threshold]
+        assert sorted(map(repr, strong)) == sorted(map(repr, single))
 
 
 def _node_path(bag: Path, tmp_path: Path) -> dict[int, list[dict[str, Any]]]:

@@ -9,10 +9,12 @@ import pytest
 
 from applefit.bag import APPLE_ARRAY, iter_messages
 from applefit.cli import main
+from applefit.detect import load_detect_config
 from applefit.errors import InputError
 from applefit.pipeline.run import MARKERS_TOPIC, POSES_TOPIC, RESULTS_TOPIC, run_bag
 from applefit.results import THESIS_COLUMNS, read_apples_csv
 from applefit.synth import write_synthetic_bag
+from applefit.track import TrackerConfig
 from tests.support import BUNDLED_MODELS, ROSBAG2_FIXTURES
 
 FRAMES = 24
@@ -168,6 +170,24 @@ def test_detection_models_on_a_tree_row_bag(tmp_path):
     assert np.mean([len(v) == 1 for v in by_truth.values()]) >= 0.7
     ok = matched.select(matched["status"] == "ok")
     assert np.median(2000 * np.abs(ok["radius_m"] - ok["gt_radius_m"])) < 10.0
+    # Detections under detect.conf (down to tracker.low_conf) are reported only on a track that a
+    # detection over it started in an earlier frame: they extend tracks, never start one.
+    conf, low_conf = load_detect_config().conf, TrackerConfig().low_conf
+    assert table["score"].min() >= low_conf
+    started: dict[int, int] = {}
+    for i, f, sc in zip(table["ID"].tolist(), table["frame"].tolist(), table["score"].tolist(), strict=True):
+        if sc >= conf:
+            started.setdefault(i, f)
+    weak = table.select(table["score"] < conf)
+    assert all(i in started and started[i] < f for i, f in zip(weak["ID"].tolist(), weak["frame"].tolist(),
+                                                                 strict=True))
+    # The same bag without the second round reports no detection under detect.conf.
+    config = tmp_path / "no_second_round.yaml"
+    config.write_text("tracker:\n  low_conf: 0.0\n")
+    run_bag(path, tmp_path / "off", mode="model", progress=False, images=False, config_path=config)
+    off = read_apples_csv(tmp_path / "off" / "apples.csv")
+    assert off["score"].min() >= conf
+    assert len(weak) > 0, "this bag has no detection under detect.conf to check"
 
 
 def test_one_count_definition_in_the_csv_the_per_apple_csv_the_summary_and_the_report(run_out, tmp_path):

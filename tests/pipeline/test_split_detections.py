@@ -15,8 +15,8 @@ from applefit.synth import write_synthetic_bag
 class SplitLargest(GroundTruthMeasure):
     """The ground-truth masks, with the largest one cut into a left and a right piece (a branch in front)."""
 
-    def detect(self, frame: FrameLike) -> Measurement:
-        found = super().detect(frame)
+    def detect(self, frame: FrameLike, *, min_score: float | None = None) -> Measurement:
+        found = super().detect(frame, min_score=min_score)
         big = int(np.argmax(found.masks.reshape(len(found.masks), -1).sum(axis=1)))
         mask = found.masks[big]
         cols = np.flatnonzero(mask.any(axis=0))

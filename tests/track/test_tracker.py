@@ -215,6 +215,45 @@ def test_a_depth_glitch_matched_by_the_mask_does_not_derail_the_track():
     assert len(seen) == 1
 
 
+def _apple_at(t: int, u0: float = 120.0, v: float = 60.0, z: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    u = u0 - 3 * t
+    return np.array([[(u - W / 2) * z / 100, (v - H / 2) * z / 100, z]]), disc(u, v, 9)[None]
+
+
+def test_a_low_scoring_detection_extends_a_track_but_starts_none():
+    tracker = AppleTracker(TrackerConfig(max_missed=1))
+    ids = []
+    for t in range(12):
+        c, m = _apple_at(t)
+        # Frames 3-9 score under the detector's threshold: the apple half hidden, in shade.
+        ids += tracker.update(t * 33_000_000, c, m, radii=[0.04], scores=[0.6 if t < 3 or t > 9 else 0.15],
+                              low=[3 <= t <= 9])
+    assert ids == [1] * 12  # without the second round max_missed=1 would have closed it at frame 5
+    assert tracker.tracks[0].hits == 12
+    # A low-scoring detection with no track (a leaf) gets no ID and leaves no track behind.
+    c, m = _apple_at(0, u0=40.0, v=30.0)
+    assert tracker.update(12 * 33_000_000, c, m, radii=[0.04], scores=[0.2], low=[True]) == [0]
+    assert len(tracker.tracks) == 1
+
+
+def test_the_second_round_only_takes_the_tracks_the_first_left():
+    def frame3(tracker: AppleTracker, low: list[bool] | None) -> list[int]:
+        for t in range(3):
+            c, m = _apple_at(t)
+            tracker.update(t * 33_000_000, c, m, radii=[0.04], scores=[0.9])
+        c, m = _apple_at(3)
+        # A weak detection 5 cm beside the apple (within the gate, too far to be a piece of it), listed
+        # first, and the apple's strong one.
+        side, side_mask = c + [0.05, 0.0, 0.0], np.roll(m, 6, axis=2)
+        return tracker.update(3 * 33_000_000, np.vstack([side, c]), np.vstack([side_mask, m]), radii=[0.04, 0.04],
+                              scores=[0.15, 0.9], low=low)
+
+    # The strong one takes the track; the weak one finds no track left and gets no ID.
+    assert frame3(AppleTracker(), [True, False]) == [0, 1]
+    # Counted like any detection, the weak one starts a track of its own.
+    assert frame3(AppleTracker(), None) == [2, 1]
+
+
 def test_bad_inputs_and_config():
     with pytest.raises(InputError):
         AppleTracker().update(0, np.zeros((2, 3)), np.zeros((1, H, W), bool))
@@ -228,4 +267,8 @@ def test_bad_inputs_and_config():
         TrackerConfig(min_evidence=-1.0)
     with pytest.raises(InputError):
         AppleTracker().update(0, np.zeros((1, 3)), np.zeros((1, H, W), bool), scores=[0.5, 0.5])
+    with pytest.raises(InputError):
+        AppleTracker().update(0, np.zeros((1, 3)), np.zeros((1, H, W), bool), low=[True, False])
+    with pytest.raises(ConfigError):
+        TrackerConfig(low_conf=1.5)
 

@@ -152,10 +152,10 @@ class TimedTracker(AppleTracker):
 
     def update(self, stamp_ns: int, centers: np.ndarray, masks: np.ndarray | Sequence[np.ndarray],
                radii: Sequence[float] | None = None, *, scores: Sequence[float] | None = None,
-               evidence: Sequence[float] | None = None) -> list[int]:
+               evidence: Sequence[float] | None = None, low: Sequence[bool] | np.ndarray | None = None) -> list[int]:
         t0 = time.perf_counter()
         try:
-            return super().update(stamp_ns, centers, masks, radii, scores=scores, evidence=evidence)
+            return super().update(stamp_ns, centers, masks, radii, scores=scores, evidence=evidence, low=low)
         finally:
             self.last_ms = 1000 * (time.perf_counter() - t0)
 
