@@ -86,9 +86,9 @@ class FrameProcessor:
         self.tracker = tracker or AppleTracker()
         self.count = 0
         self.apples = 0
-        # The tracker's second round (applefit.track): detections from tracker.low_conf up to
-        # the detector's own threshold, which only extend tracks.
-        # A measure of one's own written before score_threshold existed counts every detection.
+        # The tracker's second round (applefit.track): detections from tracker.low_conf up to the
+        # measure's own threshold only extend tracks. (A measure of one's own written before
+        # score_threshold existed has none: every detection counts, as before.)
         self._threshold = float(getattr(measure, "score_threshold", 0.0))
         low = float(self.tracker.config.low_conf)
         self._min_score = low if 0 < low < self._threshold else None
@@ -131,17 +131,16 @@ class FrameProcessor:
             one = Measurement([], masks[h][None], m.keypoints[[h]], m.scores[[h]], mask_boxes(masks[h][None]),
                               [m.truth[h]] if len(m.truth) == len(m.masks) else [])
             apples[h] = self.measure.estimate(frame, one).apples[0]
-        joined = Measurement(apples, masks, m.keypoints, m.scores, m.boxes, m.truth)
+        joined = Measurement(apples, masks, m.keypoints, m.scores, mask_boxes(masks), m.truth)
         return _select(joined, ids, np.array([j not in merged for j in range(len(ids))], dtype=bool))
 
 
 def _select(m: Measurement, ids: list[int], keep: np.ndarray) -> tuple[Measurement, list[int]]:
-    """The apples of ``m`` (and their IDs) where ``keep``, renumbered in order; boxes from their masks."""
+    """The apples of ``m`` (and their IDs) where ``keep``, renumbered in order."""
     kept = np.flatnonzero(keep)
     apples = [m.apples[int(j)] for j in kept]
     for new_index, a in enumerate(apples):
         a.index = new_index
     truth = [m.truth[int(j)] for j in kept] if len(m.truth) == len(m.masks) else list(m.truth)
-    selected = Measurement(apples, m.masks[keep], m.keypoints[keep], m.scores[keep],
-                           mask_boxes(m.masks[keep]) if keep.any() else m.boxes[keep], truth)
+    selected = Measurement(apples, m.masks[keep], m.keypoints[keep], m.scores[keep], m.boxes[keep], truth)
     return selected, [ids[int(j)] for j in kept]
