@@ -129,7 +129,8 @@ def _stop_requested() -> bool:
     return stop is not None and bool(stop.is_set())
 
 
-def _count_frame() -> None:
+def _on_frame() -> None:
+    """After each measured frame of a worker's bag: count it, and stop the bag if the batch was interrupted."""
     counter = _SHARED["frames"]
     if counter is not None:
         with counter.get_lock():
@@ -152,7 +153,7 @@ def process_bag(bag: str, out: str, options: BatchOptions) -> BagOutcome:
         summary = run_bag(bag, staging, mode=options.mode, topics=options.topics, sync=options.sync,
                           config_path=options.config_path, images=options.images, image_every=options.image_every,
                           max_frames=options.max_frames, progress=False, measure=_measure(options),
-                          on_frame=_count_frame, detect_workers=options.detect_workers)
+                          on_frame=_on_frame, detect_workers=options.detect_workers)
     except _Stopped:
         return BagOutcome(bag, final.name, str(final), "failed", seconds=time.monotonic() - t0, error=INTERRUPTED)
     except Exception as exc:  # noqa: BLE001 - one bad bag is reported with its reason; the batch goes on

@@ -121,7 +121,8 @@ class FrameProcessor:
     def _join_pieces(self, frame: FrameLike, m: Measurement, ids: list[int],
                      merged: dict[int, int]) -> tuple[Measurement, list[int]]:
         """One apple seen in several pieces (the tracker merged them): measured once, on the joined mask."""
-        heads = sorted(set(merged.values()))
+        # A weak group that extends no track (ID 0) is dropped after this: not worth measuring again.
+        heads = sorted({h for h in merged.values() if ids[h]})
         masks = m.masks.copy()
         apples = list(m.apples)
         for h in heads:

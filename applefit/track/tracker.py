@@ -302,7 +302,7 @@ class AppleTracker:
         return ids
 
     def _costs(self, stamp_ns: int, centers: np.ndarray, masks: np.ndarray, boxes: list[Box],
-           areas: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               areas: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(tracks, detections): which pairs may match, which are near in 3D, their costs; and the predicted centers."""
         cfg = self.config
         n, m = len(centers), len(self.tracks)
