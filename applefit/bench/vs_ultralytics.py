@@ -45,7 +45,11 @@ from applefit.detect import (
 )
 from applefit.errors import AppleFitError
 from applefit.geometry.circle import thesis_circle
-from applefit.pipeline import DETECT_WORKERS, Pipeline, RGBDFrame, detect_ahead, one_blas_thread
+from applefit.pipeline import DETECT_WORKERS, FrameProcessor, Pipeline, RGBDFrame, detect_ahead, one_blas_thread
+from applefit.track import AppleTracker
+
+#: Stamps of the bench frames for the tracker of the whole passes: a 15 fps camera.
+FRAME_NS = 66_666_667
 
 
 class ThesisChain:
@@ -114,7 +118,8 @@ def compare(frames: list[Any], *, repeat: int, threads: int = 0, workers: int = 
     run_pipe = pipe if threads else _pipeline(1, seg_path=seg_path, pose_path=pose_path, keypoint_path=keypoint_path,
                                               verify_path=verify_path)
     inputs = [(np.ascontiguousarray(f.rgb[..., ::-1]), f.depth.astype(np.float64) * 0.001,
-               RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics)) for f in frames]
+               RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics, stamp_ns=k * FRAME_NS))
+              for k, f in enumerate(frames)]
     times: dict[str, list[float]] = {k: [] for k in ("ultralytics_thesis", "ultralytics_predict", "thesis_step",
                                                      "applefit", "applefit_detect", "applefit_geometry")}
     counts = {"ultralytics_thesis": 0, "applefit": 0}
@@ -173,11 +178,13 @@ def _pipeline(threads: int, *, seg_path: Path, pose_path: Path, keypoint_path: P
 
 
 def _overlapped(pipe: Pipeline, frames: list[RGBDFrame], *, workers: int) -> float:
-    """Seconds for ``frames`` as ``applefit run`` measures a bag: ``workers`` detections ahead of the geometry."""
+    """Seconds for ``frames`` as ``applefit run`` processes a bag: ``workers`` detections ahead of the
+    geometry and the tracker (its :class:`~applefit.pipeline.FrameProcessor`, a fresh tracker each pass)."""
+    processor = FrameProcessor(pipe, AppleTracker())
     with one_blas_thread():
         t0 = time.perf_counter()
-        for frame, found in detect_ahead(pipe.detect, frames, workers=workers):
-            pipe.estimate(frame, found)
+        for frame, found in detect_ahead(processor.detect, frames, workers=workers):
+            processor(frame, found)
         return time.perf_counter() - t0
 
 
@@ -193,9 +200,9 @@ def print_comparison(result: dict[str, Any]) -> None:
           f"{n['applefit']:.1f} apples a frame")
     print(f"  applefit throughput: {result['throughput_ratio']:.2f}x, one step after the other")
     over = result["overlapped_ms_per_frame"]
-    print(f"  whole passes over the frames, as `applefit run` processes a bag ({result['workers']} detection "
-          f"thread(s) ahead of this frame's geometry, {result['run_threads']} onnxruntime thread(s) per model, "
-          f"BLAS on one thread): "
+    print(f"  whole passes over the frames, as `applefit run` processes a bag (detection, geometry and tracking; "
+          f"{result['workers']} detection thread(s) ahead of this frame's geometry, {result['run_threads']} "
+          f"onnxruntime thread(s) per model, BLAS on one thread): "
           f"ultralytics + thesis {over['ultralytics_thesis']:.1f} ms "
           f"a frame, applefit {over['applefit_overlapped']:.1f} ms a frame: "
           f"{result['overlapped_throughput_ratio']:.2f}x (target >= 1.2x)")
