@@ -3,7 +3,8 @@
 Drawn per apple: the mask outline, the thesis enclosing circle (white), the projected
 3D sphere fit (magenta), an arrow along the apple axis coloured by what the pose
 model saw (thesis 7.3.4: green = stem and base, blue = stem only, yellow = base only)
-and a label "ID n  d cm". Shared by ``applefit run`` and the node's ``~/debug_image``.
+and a label "ID n  d cm" beside the fruit, clear of the other labels where it can be
+(:func:`place_label`). Shared by ``applefit run`` and the node's ``~/debug_image``.
 """
 
 from __future__ import annotations
@@ -66,6 +67,48 @@ def _arrow(apple: AppleEstimate, k: CameraIntrinsics, center_px: tuple[float, fl
     return (int(round(u0)), int(round(v0))), tip
 
 
+Box = tuple[int, int, int, int]
+
+
+def _overlap_px(box: Box, boxes: np.ndarray) -> np.ndarray:
+    """Pixels of ``box`` that each of ``boxes`` (M, 4) covers."""
+    if not len(boxes):
+        return np.zeros(0)
+    dx = np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0])
+    dy = np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1])
+    return np.asarray(np.clip(dx, 0, None) * np.clip(dy, 0, None))
+
+
+def place_label(size: tuple[int, int], center_px: tuple[float, float], r_px: float, image_shape: tuple[int, int],
+                taken: Sequence[Box] = (), avoid: Sequence[Box] = ()) -> Box:
+    """Where an apple's label goes: its box (x0, y0, x1, y1) in pixels, inside the image.
+
+    ``size`` is the text's (width, height). The label sits beside the fruit, at one of six
+    places (upper right first, then upper left, above, below, lower right, lower left): the
+    first that overlaps no box in ``taken`` (labels already drawn, so a cluster of apples stays
+    readable), covers least of the boxes in ``avoid`` (the fruit, the header) and needs the least
+    shifting to stay inside the image.
+    """
+    tw, th = size
+    h, w = image_shape
+    u, v = center_px
+    d = 0.75 * r_px
+    corners = [(u + d, v - d - th), (u - d - tw, v - d - th), (u - tw / 2, v - r_px - th - 3),
+               (u - tw / 2, v + r_px + 3), (u + d, v + d), (u - d - tw, v + d)]
+    taken_a, avoid_a = np.asarray(taken, float).reshape(-1, 4), np.asarray(avoid, float).reshape(-1, 4)
+    options: list[tuple[float, Box]] = []
+    for order, (x, y) in enumerate(corners):
+        x0 = int(round(min(max(x, 0.0), max(w - tw, 0))))
+        y0 = int(round(min(max(y, 0.0), max(h - th - 2, 0))))
+        box = (x0, y0, x0 + tw, y0 + th + 2)
+        area = float(tw * (th + 2))
+        cost = (1000.0 * bool((_overlap_px(box, taken_a) > 0).any())
+                + 10.0 * float(_overlap_px(box, avoid_a).sum()) / area
+                + 0.1 * (abs(x0 - x) + abs(y0 - y)) + 0.01 * order)
+        options.append((cost, box))
+    return min(options)[1]
+
+
 def annotate(rgb: np.ndarray, apples: Sequence[AppleEstimate], intrinsics: CameraIntrinsics, *,
              ids: Sequence[int] | None = None, masks: np.ndarray | None = None,
              header: str | None = None) -> np.ndarray:
@@ -78,6 +121,13 @@ def annotate(rgb: np.ndarray, apples: Sequence[AppleEstimate], intrinsics: Camer
         for m in np.asarray(masks, dtype=bool):
             contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             cv2.drawContours(img, contours, -1, MASK_RGB, 1)
+    taken: list[Box] = []
+    # Labels keep off every fruit and the header where they can.
+    avoid: list[Box] = [(0, 0, 320, 22)] if header else []
+    for a in apples:
+        u, v, r_px = (float(x) for x in a.circle_px)
+        if _finite(u, v, r_px):
+            avoid.append((int(u - r_px), int(v - r_px), int(u + r_px) + 1, int(v + r_px) + 1))
     for i, a in enumerate(apples):
         u, v, r_px = (float(x) for x in a.circle_px)
         if _finite(u, v, r_px) and r_px > 0:
@@ -100,8 +150,9 @@ def annotate(rgb: np.ndarray, apples: Sequence[AppleEstimate], intrinsics: Camer
         if not a.ok:
             label += f" ({a.status})"
         (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
-        x = u + r_px * 0.75 if u + r_px * 0.75 + tw < w else u - r_px * 0.75 - tw  # beside the fruit, inside the image
-        org = (int(np.clip(x, 0, max(0, w - tw))), int(np.clip(v - r_px * 0.75, th + 2, h - 4)))
+        box = place_label((tw, th), (u, v), r_px, (h, w), taken, avoid)
+        taken.append(box)
+        org = (box[0], box[1] + th)  # putText's origin is the text's lower left
         cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), thick + 2, cv2.LINE_AA)
         cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, font, TEXT_RGB, thick, cv2.LINE_AA)
     if header:

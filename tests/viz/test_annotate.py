@@ -9,6 +9,7 @@ from applefit.camera import D435_640x480
 from applefit.results import AppleEstimate
 from applefit.results.status import AxisStatus
 from applefit.viz import ARROW_RGB, annotate
+from applefit.viz.annotate import place_label
 
 K = D435_640x480
 
@@ -50,3 +51,32 @@ def test_input_is_not_modified():
     rgb = np.full((480, 640, 3), 90, np.uint8)
     annotate(rgb, [apple(AxisStatus.STEM_ONLY)], K)
     assert (rgb == 90).all()
+
+
+def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def test_labels_of_a_cluster_do_not_overlap():
+    # Four touching apples (the demo's cluster): each label goes where no earlier one is.
+    centers = [(300.0, 240.0), (330.0, 240.0), (315.0, 265.0), (345.0, 262.0)]
+    taken: list[tuple[int, int, int, int]] = []
+    for c in centers:
+        taken.append(place_label((92, 10), c, 18.0, (480, 640), taken))
+    assert not any(_overlap(a, b) for i, a in enumerate(taken) for b in taken[i + 1:])
+    # Without the others to avoid, they would have piled up on the upper right of each fruit.
+    alone = [place_label((92, 10), c, 18.0, (480, 640)) for c in centers]
+    assert any(_overlap(a, b) for i, a in enumerate(alone) for b in alone[i + 1:])
+
+
+@pytest.mark.parametrize("center", [(635.0, 3.0), (2.0, 478.0), (320.0, 240.0)])
+def test_label_stays_inside_the_image(center):
+    x0, y0, x1, y1 = place_label((92, 10), center, 25.0, (480, 640))
+    assert 0 <= x0 < x1 <= 640
+    assert 0 <= y0 < y1 <= 480
+
+
+def test_a_lone_label_sits_to_the_upper_right_of_its_fruit():
+    x0, _, _, y1 = place_label((92, 10), (320.0, 240.0), 20.0, (480, 640))
+    assert x0 >= 320 + 15 - 1
+    assert y1 <= 240
