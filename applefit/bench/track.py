@@ -26,6 +26,7 @@ import argparse
 import json
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -129,9 +130,28 @@ def bench_seed(seed: int, *, frames: int, modes: list[str], work: Path, match_m:
     out = {}
     for mode in modes:
         run_dir = work / f"run_{seed}_{mode}"
+        t0 = time.perf_counter()
         run_bag(bag, run_dir, mode=mode, config_path=config, images=False, results_bag=False, progress=False)
-        out[mode] = score_run(run_dir, truth, match_m=match_m)
+        out[mode] = r = score_run(run_dir, truth, match_m=match_m)
+        print(f"bench track: seed {seed} ({mode} masks) in {time.perf_counter() - t0:.0f} s: IDF1 {r['idf1']:.3f}, "
+              f"{r['apples_counted']} apples counted, {r['truth_count']} true", file=sys.stderr)
     return out
+
+
+def pooled(results: dict[str, dict[str, dict[str, Any]]], mode: str) -> dict[str, Any]:
+    """Over the seeds of one mask source: how many meet the targets, and the fusion ratio over all their apples.
+
+    ``fused_ratio`` pools the apples of every seed (sum of fused errors / sum of per-frame
+    errors), so a seed with more apples weighs more, as the per-seed ratio weighs its apples.
+    """
+    rows = [by_mode[mode] for by_mode in results.values() if mode in by_mode]
+    n = sum(int(r["fused_n_apples"]) for r in rows)
+    fused = sum(r["fused_fused_mae_mm"] * r["fused_n_apples"] for r in rows if r["fused_n_apples"])
+    frame = sum(r["fused_frame_mae_mm"] * r["fused_n_apples"] for r in rows if r["fused_n_apples"])
+    return {"seeds": len(rows), "idf1_at_least_0.95": sum(r["idf1"] >= 0.95 for r in rows),
+            "count_within_5_percent": sum(abs(r["count_error"]) <= 0.05 + 1e-9 for r in rows),  # 21 of 20 is 5 %
+            "idf1_min": min((r["idf1"] for r in rows), default=float("nan")),
+            "fused_n_apples": n, "fused_ratio": fused / frame if frame > 0 else float("nan")}
 
 
 def _line(seed: int | str, mode: str, r: dict[str, Any]) -> str:
@@ -159,6 +179,11 @@ def run(args: argparse.Namespace) -> int:
     for seed, by_mode in results["seeds"].items():
         for mode, r in by_mode.items():
             print(_line(seed, mode, r))
+    results["pooled"] = {mode: pooled(results["seeds"], mode) for mode in modes}
+    for mode, p in results["pooled"].items():
+        print(f"{mode} masks, {p['seeds']} seeds: IDF1 >= 0.95 on {p['idf1_at_least_0.95']} (lowest "
+              f"{p['idf1_min']:.3f}), count within 5 % on {p['count_within_5_percent']}; fused / per-frame diameter "
+              f"MAE over all {p['fused_n_apples']} apples {p['fused_ratio']:.3f}")
     print(json.dumps(results, indent=2, default=float))
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2, default=float) + "\n")

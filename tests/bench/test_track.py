@@ -25,3 +25,22 @@ def test_bench_track_on_a_small_bag_gives_figures_in_range(tmp_path):
     assert r["apple_ids_all"] >= r["apples_counted"]
     assert math.isfinite(r["fused_fused_mae_mm"])
     assert r["fused_fused_mae_mm"] >= 0
+
+
+def test_pooled_counts_the_seeds_that_meet_the_targets_and_pools_the_apples():
+    from applefit.bench.track import pooled
+
+    def seed(idf1: float, count_error: float, n: int, fused: float, frame: float) -> dict[str, dict[str, float]]:
+        return {"model": {"idf1": idf1, "count_error": count_error, "fused_n_apples": n,
+                          "fused_fused_mae_mm": fused, "fused_frame_mae_mm": frame}}
+
+    results = {"1": seed(0.98, 0.0, 10, 3.0, 5.0), "2": seed(0.93, -0.075, 30, 4.0, 5.0),
+               "3": seed(0.96, 21 / 20 - 1, 0, 0, 0)}
+    p = pooled(results, "model")
+    assert p["seeds"] == 3
+    assert p["idf1_at_least_0.95"] == 2
+    assert p["count_within_5_percent"] == 2  # 21 against 20 is within 5 %
+    assert p["idf1_min"] == 0.93
+    assert p["fused_n_apples"] == 40
+    # (10 * 3 + 30 * 4) / (10 * 5 + 30 * 5): the 30 apples of seed 2 weigh three times those of seed 1.
+    assert p["fused_ratio"] == pytest.approx(150 / 200)
