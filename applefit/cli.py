@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("applefit.training.train", "train the demo YOLO models on synthetic data (train extra)"),
     "config": ("applefit.config", "print the default parameters (or write them to a file to edit)"),
     "demo": ("applefit.demo", "synthesise demo data, run the pipeline and print where the outputs are"),
-    "bench": ("applefit.bench.cli", "benchmarks: geometry, accuracy, detect, ros, synth, real"),
+    "bench": ("applefit.bench.cli", "benchmarks: geometry, accuracy, detect, ros, synth, real, batch, track"),
 }
 
 

@@ -27,6 +27,13 @@ def test_top_level_help_lists_commands_without_importing_them() -> None:
     assert "HEAVY []" in out.stdout
 
 
+def test_the_bench_line_of_the_top_level_help_names_every_bench() -> None:
+    from applefit.bench.cli import BENCHES
+
+    listed = COMMANDS["bench"][1].split(":", 1)[1]
+    assert {name.strip() for name in listed.split(",")} == set(BENCHES)
+
+
 def test_subcommand_arguments_are_added_when_chosen() -> None:
     out = _run_python("from applefit.cli import main\nmain(['bench', 'geometry', '--help'])")
     assert out.returncode == 0, out.stderr
