@@ -17,7 +17,9 @@ with py-motmetrics (``motmetrics``, dev extra):
 
 Printed per seed: MOTA, IDF1, ID switches, fragmentations, precision/recall, the count
 (apples counted against the truth count) and the per-apple fused diameter MAE against
-the per-frame MAE on the same apples (:func:`applefit.results.fusion_errors`).
+the per-frame MAE on the same apples (:func:`applefit.results.fusion_errors`); then, pooled
+over the seeds, how many meet the issue's targets and how often the fused 1-sigma holds the
+truth.
 """
 
 from __future__ import annotations
@@ -142,16 +144,19 @@ def pooled(results: dict[str, dict[str, dict[str, Any]]], mode: str) -> dict[str
     """Over the seeds of one mask source: how many meet the targets, and the fusion ratio over all their apples.
 
     ``fused_ratio`` pools the apples of every seed (sum of fused errors / sum of per-frame
-    errors), so a seed with more apples weighs more, as the per-seed ratio weighs its apples.
+    errors), so a seed with more apples weighs more, as the per-seed ratio weighs its apples;
+    ``fused_within_1sigma`` likewise.
     """
     rows = [by_mode[mode] for by_mode in results.values() if mode in by_mode]
     n = sum(int(r["fused_n_apples"]) for r in rows)
     fused = sum(r["fused_fused_mae_mm"] * r["fused_n_apples"] for r in rows if r["fused_n_apples"])
     frame = sum(r["fused_frame_mae_mm"] * r["fused_n_apples"] for r in rows if r["fused_n_apples"])
+    within = sum(r.get("fused_within_1sigma", float("nan")) * r["fused_n_apples"] for r in rows if r["fused_n_apples"])
     return {"seeds": len(rows), "idf1_at_least_0.95": sum(r["idf1"] >= 0.95 for r in rows),
             "count_within_5_percent": sum(abs(r["count_error"]) <= 0.05 + 1e-9 for r in rows),  # 21 of 20 is 5 %
             "idf1_min": min((r["idf1"] for r in rows), default=float("nan")),
-            "fused_n_apples": n, "fused_ratio": fused / frame if frame > 0 else float("nan")}
+            "fused_n_apples": n, "fused_ratio": fused / frame if frame > 0 else float("nan"),
+            "fused_within_1sigma": within / n if n else float("nan")}
 
 
 def _line(seed: int | str, mode: str, r: dict[str, Any]) -> str:
@@ -183,7 +188,8 @@ def run(args: argparse.Namespace) -> int:
     for mode, p in results["pooled"].items():
         print(f"{mode} masks, {p['seeds']} seeds: IDF1 >= 0.95 on {p['idf1_at_least_0.95']} (lowest "
               f"{p['idf1_min']:.3f}), count within 5 % on {p['count_within_5_percent']}; fused / per-frame diameter "
-              f"MAE over all {p['fused_n_apples']} apples {p['fused_ratio']:.3f}")
+              f"MAE over all {p['fused_n_apples']} apples {p['fused_ratio']:.3f}, their fused 1-sigma holds the truth "
+              f"for {100 * p['fused_within_1sigma']:.0f} % (68 % if honest)")
     print(json.dumps(results, indent=2, default=float))
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2, default=float) + "\n")

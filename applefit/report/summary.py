@@ -197,8 +197,9 @@ def summarize(
     # One fused row per counted apple (what apples_unique.csv of the run holds).
     summary["per_apple"] = {"rows": per_apple, "fusion_errors": fusion_errors(table, per_apple),
                             "definition": "fused over each apple's frames with status ok: inverse-variance weighted "
-                                          "diameter (1-sigma scaled by the Birge ratio); center of its last frame "
-                                          "in that frame's camera frame; mean axis in the camera frame"}
+                                          "diameter (its 1-sigma keeps the error its frames share: "
+                                          "applefit.results.fuse_radius); center of its last frame in that "
+                                          "frame's camera frame; mean axis in the camera frame"}
     if len(table) and count_definition != COUNT_DEFINITION:
         notes.append(f"Apples counted: {count_definition}.")
     summary["notes"] = notes

@@ -17,6 +17,7 @@ from applefit.results.status import AXIS_STATUSES, AppleStatus, AxisStatus, Cali
 from applefit.results.table import ApplesTable, read_apples_csv
 from applefit.results.unique import (
                                      COUNT_DEFINITION,
+                                     FRAME_CORRELATION,
                                      UNIQUE_COLUMNS,
                                      counted_ids,
                                      fuse_apples,
@@ -31,6 +32,7 @@ __all__ = [
     "AXIS_STATUSES",
     "COLUMNS",
     "COUNT_DEFINITION",
+    "FRAME_CORRELATION",
     "GT_COLUMNS",
     "REQUIRED_COLUMNS",
     "THESIS_COLUMNS",

@@ -15,10 +15,13 @@ there every ID counts, and :func:`counted_ids` says so.
   ``radius_sigma_m`` at the median radius, so a frame that measured the apple small is not
   favoured for its smaller sigma), after
   dropping frames more than ``outlier_sigma`` of their own sigma from the weighted
-  median (a merged neighbour, a glitch). Its 1-sigma is the weighted mean's, scaled up by
-  the Birge ratio (sqrt of chi-square per degree of freedom) when the frames scatter more
-  than their sigmas say: frames of one apple share its shape error, so they are not
-  fully independent.
+  median (a merged neighbour, a glitch). Its 1-sigma does not shrink as 1 / sqrt(frames):
+  frames of one apple share part of their error (its shape, a mask that misses the same
+  hidden part in every frame). With ``frame_correlation`` rho, the share of a frame's error
+  variance that all its frames share, the variance is rho times the frames' typical
+  (harmonic-mean) variance plus (1 - rho) over the sum of the weights, the latter scaled up by
+  the Birge ratio (chi-square per degree of freedom over 1 - rho) when the frames scatter more
+  than their sigmas say. One frame keeps its own sigma; many tend to sqrt(rho) of it.
 - center: the last frame's recommended center, in that frame's camera frame
   (``center_frame``): the camera moves, and applefit has no odometry to bring earlier
   frames' centers into one frame.
@@ -48,6 +51,11 @@ UNIQUE_COLUMNS: tuple[str, ...] = (
     "gt_id", "gt_diameter_m",
 )
 
+#: Share of a frame's diameter error variance that every frame of the same apple shares
+#: (:func:`fuse_radius`); estimated on synthetic tree-row bags with ``applefit bench track``
+#: (README, "Tracking and counting").
+FRAME_CORRELATION = 0.5
+
 #: How a counted apple is defined (printed by ``applefit run`` and the report).
 COUNT_DEFINITION = "apple IDs whose track was confirmed on evidence (tentative tracks left out)"
 LEGACY_COUNT_DEFINITION = ("every apple ID (this CSV has no 'confirmed' column, so tentative tracks cannot be told "
@@ -63,12 +71,15 @@ def counted_ids(table: ApplesTable) -> tuple[np.ndarray, str]:
     return np.unique(ids[np.nan_to_num(confirmed, nan=0.0) > 0.5]), COUNT_DEFINITION
 
 
-def fuse_radius(radius_m: np.ndarray, sigma_m: np.ndarray, *, outlier_sigma: float = 3.0) -> tuple[float, float, int]:
+def fuse_radius(radius_m: np.ndarray, sigma_m: np.ndarray, *, outlier_sigma: float = 3.0,
+                frame_correlation: float = FRAME_CORRELATION) -> tuple[float, float, int]:
     """Fused radius, its 1-sigma (m) and the number of frames used (module docstring).
 
     Frames with a non-finite radius or a sigma that is not positive are left out; none
-    left gives NaN.
+    left gives NaN. ``frame_correlation`` in [0, 1): 0 treats the frames as independent.
     """
+    if not 0.0 <= frame_correlation < 1.0:
+        raise InputError(f"frame_correlation must be in [0, 1), got {frame_correlation}")
     r = np.asarray(radius_m, dtype=float)
     s = np.asarray(sigma_m, dtype=float)
     good = np.isfinite(r) & np.isfinite(s) & (s > 0)
@@ -88,16 +99,20 @@ def fuse_radius(radius_m: np.ndarray, sigma_m: np.ndarray, *, outlier_sigma: flo
     if not keep.any():
         keep = np.abs(r - median) == np.abs(r - median).min()
     r, w = r[keep], w[keep]
-    mean = float(np.sum(w * r) / np.sum(w))
-    sigma = float(1.0 / math.sqrt(float(np.sum(w))))
+    total = float(np.sum(w))
+    mean = float(np.sum(w * r) / total)
+    rho = float(frame_correlation)
+    independent = (1.0 - rho) / total
     if r.size > 1:
+        # The scatter about the mean shows only the part of the error that differs frame to frame.
         chi2 = float(np.sum(w * (r - mean) ** 2)) / (r.size - 1)
-        sigma *= max(1.0, math.sqrt(chi2))
-    return mean, sigma, int(r.size)
+        independent *= max(1.0, chi2 / (1.0 - rho))
+    shared = rho * r.size / total
+    return mean, math.sqrt(independent + shared), int(r.size)
 
 
-def fuse_apples(table: ApplesTable, *, ids: np.ndarray | None = None,
-                outlier_sigma: float = 3.0) -> list[dict[str, Any]]:
+def fuse_apples(table: ApplesTable, *, ids: np.ndarray | None = None, outlier_sigma: float = 3.0,
+                frame_correlation: float = FRAME_CORRELATION) -> list[dict[str, Any]]:
     """One row (:data:`UNIQUE_COLUMNS`) per apple ID of ``table``: the counted IDs unless ``ids`` is given."""
     if ids is None:
         ids, _ = counted_ids(table)
@@ -109,7 +124,8 @@ def fuse_apples(table: ApplesTable, *, ids: np.ndarray | None = None,
             continue
         ok = (t["status"] == "ok") & np.isfinite(t["radius_m"])
         use = ok if ok.any() else np.isfinite(t["radius_m"])
-        radius, sigma, n_fused = fuse_radius(t["radius_m"][use], t["radius_sigma_m"][use], outlier_sigma=outlier_sigma)
+        radius, sigma, n_fused = fuse_radius(t["radius_m"][use], t["radius_sigma_m"][use], outlier_sigma=outlier_sigma,
+                                             frame_correlation=frame_correlation)
         frames = t["frame"]
         centers = np.stack([t["X_m"], t["Y_m"], t["Z_m"]], axis=1)
         has_center = np.all(np.isfinite(centers), axis=1)
@@ -194,9 +210,10 @@ def fusion_errors(table: ApplesTable, unique_rows: Sequence[Mapping[str, Any]]) 
     Over the apples with a ground-truth diameter and a fused value: ``fused_mae_mm`` is the
     mean |fused - truth|; ``frame_mae_mm`` the mean over the same apples of each apple's
     mean |per-frame - truth| over the frames fused (status ``ok``), so every apple weighs
-    the same in both; ``ratio`` = fused / frame.
+    the same in both; ``ratio`` = fused / frame; ``within_1sigma`` the share of those apples
+    whose fused diameter is within its 1-sigma of the truth (0.68 if the sigmas are honest).
     """
-    fused, frame = [], []
+    fused, frame, within = [], [], []
     for r in unique_rows:
         gt_d, d = float(r.get("gt_diameter_m", np.nan)), float(r.get("diameter_m", np.nan))
         if not (math.isfinite(gt_d) and math.isfinite(d)):
@@ -210,8 +227,10 @@ def fusion_errors(table: ApplesTable, unique_rows: Sequence[Mapping[str, Any]]) 
             continue
         fused.append(abs(d - gt_d))
         frame.append(float(np.nanmean(frame_err)))
+        within.append(abs(d - gt_d) <= float(r.get("diameter_sigma_m", np.nan)))
     if not fused:
-        return {"n_apples": 0, "fused_mae_mm": float("nan"), "frame_mae_mm": float("nan"), "ratio": float("nan")}
+        return {"n_apples": 0, "fused_mae_mm": float("nan"), "frame_mae_mm": float("nan"), "ratio": float("nan"),
+                "within_1sigma": float("nan")}
     f_mae, p_mae = 1000.0 * float(np.mean(fused)), 1000.0 * float(np.mean(frame))
     return {"n_apples": len(fused), "fused_mae_mm": f_mae, "frame_mae_mm": p_mae,
-            "ratio": f_mae / p_mae if p_mae > 0 else float("nan")}
+            "ratio": f_mae / p_mae if p_mae > 0 else float("nan"), "within_1sigma": float(np.mean(within))}

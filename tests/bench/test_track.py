@@ -30,12 +30,13 @@ def test_bench_track_on_a_small_bag_gives_figures_in_range(tmp_path):
 def test_pooled_counts_the_seeds_that_meet_the_targets_and_pools_the_apples():
     from applefit.bench.track import pooled
 
-    def seed(idf1: float, count_error: float, n: int, fused: float, frame: float) -> dict[str, dict[str, float]]:
+    def seed(idf1: float, count_error: float, n: int, fused: float, frame: float,
+             within: float) -> dict[str, dict[str, float]]:
         return {"model": {"idf1": idf1, "count_error": count_error, "fused_n_apples": n,
-                          "fused_fused_mae_mm": fused, "fused_frame_mae_mm": frame}}
+                          "fused_fused_mae_mm": fused, "fused_frame_mae_mm": frame, "fused_within_1sigma": within}}
 
-    results = {"1": seed(0.98, 0.0, 10, 3.0, 5.0), "2": seed(0.93, -0.075, 30, 4.0, 5.0),
-               "3": seed(0.96, 21 / 20 - 1, 0, 0, 0)}
+    results = {"1": seed(0.98, 0.0, 10, 3.0, 5.0, 0.5), "2": seed(0.93, -0.075, 30, 4.0, 5.0, 0.7),
+               "3": seed(0.96, 21 / 20 - 1, 0, 0, 0, float("nan"))}
     p = pooled(results, "model")
     assert p["seeds"] == 3
     assert p["idf1_at_least_0.95"] == 2
@@ -44,3 +45,4 @@ def test_pooled_counts_the_seeds_that_meet_the_targets_and_pools_the_apples():
     assert p["fused_n_apples"] == 40
     # (10 * 3 + 30 * 4) / (10 * 5 + 30 * 5): the 30 apples of seed 2 weigh three times those of seed 1.
     assert p["fused_ratio"] == pytest.approx(150 / 200)
+    assert p["fused_within_1sigma"] == pytest.approx((10 * 0.5 + 30 * 0.7) / 40)

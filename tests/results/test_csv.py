@@ -155,3 +155,46 @@ def test_fusion_errors_compare_the_same_apples_when_some_frames_have_no_truth():
     # Apple 1: per-frame error 2 mm (one frame with truth), fused 0; apple 2: 2 and 6 mm -> 4, fused 4.
     assert err["frame_mae_mm"] == pytest.approx(3.0)
     assert err["fused_mae_mm"] == pytest.approx(2.0)
+
+
+def test_a_single_frame_keeps_its_own_sigma_in_the_fused_estimate():
+    from applefit.results import fuse_radius
+
+    r, sigma, n = fuse_radius(np.array([0.040]), np.array([0.002]))
+    assert r == pytest.approx(0.040)
+    assert n == 1
+    assert sigma == pytest.approx(0.002)
+
+
+def test_many_frames_of_one_apple_do_not_shrink_the_fused_sigma_below_their_shared_part():
+    from applefit.results import FRAME_CORRELATION, fuse_radius
+
+    frames = np.full(100, 0.040)
+    _, sigma, _ = fuse_radius(frames, np.full(100, 0.002))
+    # Independent frames would give 0.002 / 10; the shared part stays.
+    assert sigma == pytest.approx(0.002 * np.sqrt(FRAME_CORRELATION + (1 - FRAME_CORRELATION) / 100))
+    _, sigma0, _ = fuse_radius(frames, np.full(100, 0.002), frame_correlation=0.0)
+    assert sigma0 == pytest.approx(0.0002)
+    with pytest.raises(InputError, match="frame_correlation"):
+        fuse_radius(frames, np.full(100, 0.002), frame_correlation=1.0)
+
+
+def _fused_coverage(frame_correlation: float, *, n_apples: int = 3000, sigma_frame: float = 0.002) -> float:
+    """Share of simulated apples (1-39 frames sharing half their error variance) whose fused 1-sigma holds the truth."""
+    from applefit.results import fuse_radius
+
+    rng = np.random.default_rng(3)
+    hits = 0
+    for _ in range(n_apples):
+        n = int(rng.integers(1, 40))
+        shared = rng.normal(0.0, sigma_frame * np.sqrt(0.5))
+        r = 0.040 + shared + rng.normal(0.0, sigma_frame * np.sqrt(0.5), n)
+        fused, sigma, _ = fuse_radius(r, np.full(n, sigma_frame), frame_correlation=frame_correlation)
+        hits += abs(fused - 0.040) <= sigma
+    return hits / n_apples
+
+
+def test_the_fused_sigma_is_honest_when_frames_share_part_of_their_error():
+    assert 0.65 <= _fused_coverage(0.5) <= 0.72
+    # Treating the frames as independent claims far too small a sigma on the same apples.
+    assert _fused_coverage(0.0) < 0.5
