@@ -258,7 +258,8 @@ def _per_apple(s: dict[str, Any]) -> str:
     if err.get("n_apples"):
         parts.append(f"<p>Against the ground truth ({err['n_apples']} apples): fused diameter MAE "
                      f"{fmt(err['fused_mae_mm'])} mm, per-frame MAE on the same apples {fmt(err['frame_mae_mm'])} mm "
-                     f"(ratio {fmt(err['ratio'], 'mm3')}).</p>")
+                     f"(ratio {fmt(err['ratio'], 'mm3')}); the fused 1-sigma holds the truth for "
+                     f"{fmt(err.get('within_1sigma'), 'pct')} of them (68 % if honest).</p>")
     head = ("ID", "frames", "fused", "diameter (mm)", "1-sigma (mm)", "frame SD (mm)", "center X, Y, Z (m)",
             "in frame", "truth (mm)")
     body = []

@@ -393,3 +393,21 @@ def test_the_report_counts_confirmed_apples_and_reads_csvs_without_the_column(tm
     r = build_report(old, out_dir=tmp_path / "rep_old", plots=False)
     assert r.headline["apples_counted"] == 2
     assert any("no 'confirmed' column" in n for n in r.summary["notes"])
+
+
+def test_the_report_says_how_often_the_fused_sigma_holds_the_truth(tmp_path):
+    def row(apple_id: int, frame: int, radius_m: float) -> dict[str, Any]:
+        return {"ID": apple_id, "Timestamp": 100.0 + frame, "X_m": 0.0, "Y_m": 0.0, "Z_m": 0.8,
+                "Radius_cm": 100 * radius_m, "radius_m": radius_m, "radius_sigma_m": 0.001, "frame": frame,
+                "status": "ok", "confirmed": 1, "gt_id": apple_id, "gt_radius_m": 0.035}
+
+    # Apple 1 measured right in its three frames, apple 2 6 mm wide in every one (a shared error).
+    path = tmp_path / "apples.csv"
+    with ResultsCsvWriter(path) as w:
+        for f in range(3):
+            w.write_frame([row(1, f, 0.035 + 0.0002 * (f - 1)), row(2, f, 0.038)])
+    r = build_report(path, out_dir=tmp_path / "rep", plots=False)
+    err = r.summary["per_apple"]["fusion_errors"]
+    assert err["n_apples"] == 2
+    assert err["within_1sigma"] == pytest.approx(0.5)
+    assert "holds the truth for 50.0 % of them" in r.html_path.read_text(encoding="utf-8")
