@@ -84,10 +84,10 @@ def place_label(size: tuple[int, int], center_px: tuple[float, float], r_px: flo
     """Where an apple's label goes: its box (x0, y0, x1, y1) in pixels, inside the image.
 
     ``size`` is the text's (width, height). The label sits beside the fruit, at one of six
-    places (upper right first, then upper left, above, below, lower right, lower left): the
-    first that overlaps no box in ``taken`` (labels already drawn, so a cluster of apples stays
-    readable), covers least of the boxes in ``avoid`` (the fruit, the header) and needs the least
-    shifting to stay inside the image.
+    places (upper right, upper left, above, below, lower right, lower left), weighing: no
+    overlap with a box in ``taken`` (labels already drawn, so a cluster of apples stays
+    readable) first, then the least cover of the boxes in ``avoid`` (the fruits, the header),
+    then the least shifting to stay inside the image, then the order of the list.
     """
     tw, th = size
     h, w = image_shape
@@ -102,6 +102,8 @@ def place_label(size: tuple[int, int], center_px: tuple[float, float], r_px: flo
         y0 = int(round(min(max(y, 0.0), max(h - th - 2, 0))))
         box = (x0, y0, x0 + tw, y0 + th + 2)
         area = float(tw * (th + 2))
+        # Overlapping a label outweighs everything else; covering a fruit's box as large as the label
+        # costs as much as shifting the label 100 px; the order breaks ties.
         cost = (1000.0 * bool((_overlap_px(box, taken_a) > 0).any())
                 + 10.0 * float(_overlap_px(box, avoid_a).sum()) / area
                 + 0.1 * (abs(x0 - x) + abs(y0 - y)) + 0.01 * order)
