@@ -18,8 +18,10 @@ with py-motmetrics (``motmetrics``, dev extra):
 Printed per seed: MOTA, IDF1, ID switches, fragmentations, precision/recall, the count
 (apples counted against the truth count) and the per-apple fused diameter MAE against
 the per-frame MAE on the same apples (:func:`applefit.results.fusion_errors`); then, pooled
-over the seeds, how many meet the issue's targets and how often the fused 1-sigma holds the
-truth.
+over the seeds, how many meet the issue's targets, how often the fused 1-sigma holds the
+truth, and the share of a frame's error its apple's frames share
+(:func:`applefit.results.frame_correlation`, what :data:`~applefit.results.FRAME_CORRELATION`
+stands for).
 """
 
 from __future__ import annotations
@@ -168,6 +170,7 @@ def _line(seed: int | str, mode: str, r: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from applefit.pipeline.truth import TRUTH_COUNT_DEFINITION
+    from applefit.results import FRAME_CORRELATION, frame_correlation, read_apples_csv
 
     modes = ["model", "gt"] if args.masks == "both" else [args.masks]
     results: dict[str, Any] = {"frames": args.frames, "match_m": args.match_m, "truth_count": TRUTH_COUNT_DEFINITION,
@@ -178,18 +181,24 @@ def run(args: argparse.Namespace) -> int:
         for seed in args.seeds:
             results["seeds"][str(seed)] = bench_seed(seed, frames=args.frames, modes=modes, work=work,
                                                      match_m=args.match_m, config=args.config)
+        # How much of a frame's error the frames of one apple share (results.FRAME_CORRELATION).
+        shared = {mode: frame_correlation([read_apples_csv(work / f"run_{seed}_{mode}" / "apples.csv")
+                                           for seed in args.seeds]) for mode in modes}
     print(f"tree-row bags, {args.frames} frames, 3D match <= {100 * args.match_m:g} cm; truth count: "
           f"{TRUTH_COUNT_DEFINITION}")
     print("  seed masks   MOTA   IDF1  IDsw frags   prec    rec  counted/truth  error  fusedMAE frameMAE ratio (mm)")
     for seed, by_mode in results["seeds"].items():
         for mode, r in by_mode.items():
             print(_line(seed, mode, r))
-    results["pooled"] = {mode: pooled(results["seeds"], mode) for mode in modes}
+    results["pooled"] = {mode: {**pooled(results["seeds"], mode), "frame_correlation": shared[mode][0],
+                                "frame_correlation_apples": shared[mode][1]} for mode in modes}
     for mode, p in results["pooled"].items():
         print(f"{mode} masks, {p['seeds']} seeds: IDF1 >= 0.95 on {p['idf1_at_least_0.95']} (lowest "
               f"{p['idf1_min']:.3f}), count within 5 % on {p['count_within_5_percent']}; fused / per-frame diameter "
               f"MAE over all {p['fused_n_apples']} apples {p['fused_ratio']:.3f}, their fused 1-sigma holds the truth "
-              f"for {100 * p['fused_within_1sigma']:.0f} % (68 % if honest)")
+              f"for {100 * p['fused_within_1sigma']:.0f} % (68 % if honest); the frames of one apple share "
+              f"{p['frame_correlation']:.2f} of their error variance ({p['frame_correlation_apples']} apples; "
+              f"results.FRAME_CORRELATION is {FRAME_CORRELATION})")
     print(json.dumps(results, indent=2, default=float))
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2, default=float) + "\n")

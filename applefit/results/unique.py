@@ -111,6 +111,40 @@ def fuse_radius(radius_m: np.ndarray, sigma_m: np.ndarray, *, outlier_sigma: flo
     return mean, math.sqrt(independent + shared), int(r.size)
 
 
+def frame_correlation(tables: Sequence[ApplesTable]) -> tuple[float, int]:
+    """Estimate :data:`FRAME_CORRELATION` from runs with truth: (rho, apples used).
+
+    For every counted apple of each table with at least two ``ok`` frames matched to its true
+    apple (``gt_id``, the apple's most frequent one), the frames' radius errors in units of
+    their own ``radius_sigma_m``. Their variance about each apple's mean is the part that
+    differs frame to frame (pooled over the apples); the apples' mean errors vary by the shared
+    part plus that part over the frames. rho = shared / (shared + frame to frame); NaN without
+    apples.
+    """
+    means, counts, within_ss = [], [], 0.0
+    for table in tables:
+        ids, _ = counted_ids(table)
+        for apple_id in ids:
+            t = table.select((table["ID"] == apple_id) & (table["status"] == "ok") & np.isfinite(table["radius_m"])
+                             & np.isfinite(table["gt_radius_m"]) & (table["radius_sigma_m"] > 0))
+            if len(t) < 2:
+                continue
+            values, n = np.unique(t["gt_id"], return_counts=True)
+            t = t.select(t["gt_id"] == values[np.argmax(n)])
+            if len(t) < 2:
+                continue
+            z = (t["radius_m"] - t["gt_radius_m"]) / t["radius_sigma_m"]
+            means.append(float(z.mean()))
+            counts.append(len(z))
+            within_ss += float(np.sum((z - z.mean()) ** 2))
+    if not means:
+        return float("nan"), 0
+    m, n_frames = np.array(means), np.array(counts, float)
+    within = within_ss / float(np.sum(n_frames - 1))
+    shared = max(float(np.mean(m * m - within / n_frames)), 0.0)
+    return shared / (shared + within), len(means)
+
+
 def fuse_apples(table: ApplesTable, *, ids: np.ndarray | None = None, outlier_sigma: float = 3.0,
                 frame_correlation: float = FRAME_CORRELATION) -> list[dict[str, Any]]:
     """One row (:data:`UNIQUE_COLUMNS`) per apple ID of ``table``: the counted IDs unless ``ids`` is given."""

@@ -198,3 +198,25 @@ def test_the_fused_sigma_is_honest_when_frames_share_part_of_their_error():
     assert 0.65 <= _fused_coverage(0.5) <= 0.72
     # Treating the frames as independent claims far too small a sigma on the same apples.
     assert _fused_coverage(0.0) < 0.5
+
+
+def test_frame_correlation_recovers_the_shared_share_of_simulated_errors():
+    from applefit.results import frame_correlation
+    from applefit.results.table import ApplesTable
+
+    rng = np.random.default_rng(7)
+    ids, radius, gt_id = [], [], []
+    for apple in range(400):
+        n = int(rng.integers(2, 30))
+        shared = rng.normal(0.0, 0.002 * np.sqrt(0.3))  # 30 % of a 2 mm frame variance is the apple's own
+        ids += [apple] * n
+        gt_id += [apple] * n
+        radius += list(0.040 + shared + rng.normal(0.0, 0.002 * np.sqrt(0.7), n))
+    m = len(ids)
+    table = ApplesTable(None, {"ID": np.array(ids), "status": np.array(["ok"] * m, dtype=object),
+                               "confirmed": np.ones(m), "radius_m": np.array(radius),
+                               "radius_sigma_m": np.full(m, 0.002), "gt_id": np.array(gt_id, float),
+                               "gt_radius_m": np.full(m, 0.040)})
+    rho, n_apples = frame_correlation([table])
+    assert n_apples == 400
+    assert rho == pytest.approx(0.3, abs=0.06)
