@@ -123,16 +123,18 @@ class FrameProcessor:
         """One apple seen in several pieces (the tracker merged them): measured once, on the joined mask."""
         # A weak group that extends no track (ID 0) is dropped after this: not worth measuring again.
         heads = sorted({h for h in merged.values() if ids[h]})
-        masks = m.masks.copy()
+        masks, boxes = m.masks.copy(), m.boxes.copy()
         apples = list(m.apples)
         for h in heads:
             for j, p in merged.items():
                 if p == h:
                     masks[h] |= m.masks[j]
-            one = Measurement([], masks[h][None], m.keypoints[[h]], m.scores[[h]], mask_boxes(masks[h][None]),
+            # The joined mask is no detector's: its box comes from the mask; every other keeps its own.
+            boxes[h] = mask_boxes(masks[h][None])[0]
+            one = Measurement([], masks[h][None], m.keypoints[[h]], m.scores[[h]], boxes[[h]],
                               [m.truth[h]] if len(m.truth) == len(m.masks) else [])
             apples[h] = self.measure.estimate(frame, one).apples[0]
-        joined = Measurement(apples, masks, m.keypoints, m.scores, mask_boxes(masks), m.truth)
+        joined = Measurement(apples, masks, m.keypoints, m.scores, boxes, m.truth)
         return _select(joined, ids, np.array([j not in merged for j in range(len(ids))], dtype=bool))
 
 

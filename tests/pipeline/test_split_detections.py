@@ -7,9 +7,12 @@ import dataclasses
 import numpy as np
 
 from applefit.bag import BagReader
+from applefit.detect import mask_boxes
 from applefit.pipeline import FrameProcessor, GroundTruthMeasure, Measurement
 from applefit.pipeline.frame import FrameLike
 from applefit.synth import write_synthetic_bag
+
+DETECTOR_BOX_OFFSET = 0.25
 
 
 class SplitLargest(GroundTruthMeasure):
@@ -26,9 +29,11 @@ class SplitLargest(GroundTruthMeasure):
         right[:, : mid + 2] = False
         masks = np.concatenate([found.masks, right[None]])
         masks[big] = left
+        # A detector's box is not its mask's pixel extent: shifted a little, to tell the two apart.
+        boxes = found.boxes + DETECTOR_BOX_OFFSET
         return dataclasses.replace(
             found, masks=masks, keypoints=np.concatenate([found.keypoints, found.keypoints[[big]]]),
-            scores=np.concatenate([found.scores, [0.9]]), boxes=np.concatenate([found.boxes, found.boxes[[big]]]),
+            scores=np.concatenate([found.scores, [0.9]]), boxes=np.concatenate([boxes, boxes[[big]]]),
             truth=[*found.truth, found.truth[big]])
 
 
@@ -52,4 +57,9 @@ def test_two_pieces_of_one_apple_are_measured_once_with_one_id(tmp_path):
         # Measured on the joined mask: close to the true size (a half mask alone is not).
         assert abs(apple.radius - true_apple.radius) < 0.004, (apple.radius, true_apple.radius)
         assert [a.index for a in result.apples] == list(range(truth_n))
+        # The joined apple's box is its joined mask's; every other keeps the detector's own.
+        boxes = result.measurement.boxes
+        np.testing.assert_allclose(boxes[split], mask_boxes(result.measurement.masks[[split]])[0])
+        others = [i for i in range(truth_n) if i != split]
+        np.testing.assert_allclose(boxes[others], mask_boxes(result.measurement.masks[others]) + DETECTOR_BOX_OFFSET)
     assert len(ids_of_split) == 1
