@@ -143,14 +143,13 @@ def main() -> None:
                     help=f"first frame seed (default {TEST_SEED}, the test frames; 120000: the validation frames)")
     ap.add_argument("--frames", type=int, default=200, help="frames for 1. (default 200)")
     args = ap.parse_args()
+    overrides = {} if args.conf is None else {"conf": args.conf}
     if args.pose is not None:
         pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), pose_model=str(args.pose.resolve()),
-                                    verify=args.verify)
+                                    verify=args.verify, **overrides)
     else:
         pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), verify=args.verify,
-                                    keypoint_model=str(args.keypoint_model.resolve()))
-    if args.conf is not None:
-        pipe.detector.config = dataclasses.replace(pipe.detector.config, conf=args.conf)
+                                    keypoint_model=str(args.keypoint_model.resolve()), **overrides)
     recall_and_keypoints(pipe, args.frames, first_seed=args.first_seed)
     if not args.no_axis:
         axis_against_kpt_conf(pipe, first_seed=args.first_seed)
