@@ -99,8 +99,8 @@ def fisher_information(
     """
     jac = depth_jacobian(points_m, center_m, radius_m)
     w = 1.0 / np.broadcast_to(np.asarray(sigma_z_m, dtype=float), (len(jac),)) ** 2
-    info: np.ndarray = (jac * w[:, None]).T @ jac
-    return info / max(1.0, float(pixels_per_independent_sample))
+    info: np.ndarray = (jac * w[:, None]).T @ jac / max(1.0, float(pixels_per_independent_sample))
+    return info
 
 
 def radius_crb_from_points(

@@ -92,4 +92,5 @@ def sphere_points(center: np.ndarray, radius_m: float, *, n: int = 2000) -> np.n
     phi = np.arccos(1 - 2 * i / n)
     theta = np.pi * (1 + 5 ** 0.5) * i
     d = np.column_stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)])
-    return np.asarray(center, float) + radius_m * d
+    points: np.ndarray = np.asarray(center, float) + radius_m * d
+    return points

@@ -108,7 +108,8 @@ class _MissesBorderSlivers(_Oracle):
 
     def selection(self) -> np.ndarray:
         whole = np.array([a.whole_visible_fraction for a in self.frame.apples])
-        return super().selection() & (whole >= 0.3)
+        keep: np.ndarray = super().selection() & (whole >= 0.3)
+        return keep
 
 
 def test_recall_counts_apples_by_the_visible_share_of_the_whole_apple() -> None:
