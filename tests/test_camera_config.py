@@ -70,6 +70,15 @@ def test_config_unknown_key_and_yaml_errors(tmp_path):
         load_section(Section, "geometry", tmp_path / "missing.yaml")
 
 
+@pytest.mark.parametrize("window", [4, 12, -1])
+def test_outline_smoothing_window_is_checked(window: int) -> None:
+    from applefit.geometry.config import GeometryConfig
+
+    assert GeometryConfig(outline_smooth_px=0).outline_smooth_px == 0  # off
+    with pytest.raises(ConfigError, match="outline_smooth_px"):
+        GeometryConfig(outline_smooth_px=window)
+
+
 def test_cli_help_lists_commands(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--help"])

@@ -82,7 +82,7 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     if cfg.refine_outline:
         refined = refine_outline(crop, rgb=None if rgb is None else rgb[y0:y1, x0:x1], depth_m=depth_c,
                                  search_px=cfg.refine_search_px, mask_sigma_px=cfg.mask_edge_sigma_px,
-                                 origin_px=(x0, y0), image_shape=k.shape)
+                                 smooth_px=cfg.outline_smooth_px, origin_px=(x0, y0), image_shape=k.shape)
         silhouette = refined.silhouette if cfg.occlusion_aware else None
         out.silhouette_share = refined.silhouette_share
         if refined.refined:

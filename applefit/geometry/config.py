@@ -60,6 +60,10 @@ class GeometryConfig:
     # this far along each outline normal.
     refine_outline: bool = True
     refine_search_px: float = 4.0
+    # An approximate (detector's) mask's outline is smoothed along it over this many points
+    # (about a pixel apart; odd): its bumps are the prototype grid's, and they widen the
+    # extremes the sizing reads (geometry.outline.smooth_outline; 0 = off).
+    outline_smooth_px: int = 13
     # Size a partly hidden apple by its own silhouette points only (outline points on an
     # occluder's edge left out; a circle fitted to the silhouette arc).
     occlusion_aware: bool = True
@@ -106,6 +110,9 @@ class GeometryConfig:
             raise ConfigError(f"geometry residual must be 'ray' or 'orthogonal', got {self.residual!r}")
         if self.edge_erode_px < 0 or self.border_margin_px < 0 or self.mask_edge_sigma_px < 0:
             raise ConfigError("geometry edge_erode_px, border_margin_px and mask_edge_sigma_px must be >= 0")
+        if self.outline_smooth_px != 0 and (self.outline_smooth_px < 5 or self.outline_smooth_px % 2 != 1):
+            raise ConfigError(f"geometry outline_smooth_px must be 0 (off) or an odd number >= 5, "
+                              f"got {self.outline_smooth_px}")
 
     @property
     def noise(self) -> DepthNoiseModel:

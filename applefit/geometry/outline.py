@@ -166,7 +166,7 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
                    min_separation: float = 2.0, min_step: float = 0.5, occlusion_margin_m: float = 0.02,
                    mask_sigma_px: float = 3.0, edge_sigma_px: float = 0.5,
                    border_px: float = 1.0, smooth_points: int = 13, inside_share: float = 0.15,
-                   image_shape: tuple[int, int] | None = None,
+                   smooth_px: int = 13, image_shape: tuple[int, int] | None = None,
                    origin_px: tuple[float, float] = (0.0, 0.0)) -> Outline:
     """The mask's outline moved onto the colour edge and labelled silhouette / occlusion (see the module).
 
@@ -178,6 +178,8 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
     A point moves only when the colour profile along its normal steps by at least ``min_step``
     of the apple-to-surroundings contrast within ``search_px``, and the two colour models are
     separated by at least ``min_separation`` (Fisher's d'); otherwise it stays on the mask.
+    An approximate mask's outline is then smoothed along it over ``smooth_px`` points (about a
+    pixel apart; :func:`smooth_outline`; 0 leaves it as it is).
     """
     approximate = mask_sigma_px > edge_sigma_px
     # Specks around an approximate mask are the detector's noise; an exact mask's pieces are the apple.
@@ -203,6 +205,9 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
         u, v = out.points_px[:, 0], out.points_px[:, 1]
         near_border = (u < border_px) | (v < border_px) | (u > w - 1 - border_px) | (v > h - 1 - border_px)
         out.silhouette &= ~near_border
+    if approximate and smooth_px > 0:
+        # After the labels: they come from the evidence at each point.
+        out.points_px = smooth_outline(out.points_px, out.blob, window=smooth_px)
     return out
 
 
@@ -256,6 +261,27 @@ def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uin
     out.supported = supported
     out.points_px = out.points_px + out.shift_px[:, None] * out.normals
     out.refined = True
+
+
+def smooth_outline(points_px: FloatArray, blob: NDArray[np.int64], *, window: int) -> FloatArray:
+    """Each closed curve's points smoothed along it: a quadratic fitted over ``window`` neighbours (Savitzky-Golay).
+
+    The sizing reads the outline's extremes (the enclosing cone, the caliper's widths), and an
+    approximate mask's outline is bumpy at the scale of the detector's prototype grid (a few
+    pixels): the bumps push the extremes outwards even where the outline is right on average.
+    A local quadratic keeps an apple's curvature (a circle stays a circle) and its corners
+    beyond the window, where an occluder cuts it. A curve of fewer than two windows is left as
+    it is.
+    """
+    # Imported here: scipy.signal loads scipy.optimize, which `applefit --help` should not wait for.
+    from scipy.signal import savgol_filter
+
+    out = points_px.copy()
+    for j in np.unique(blob):  # over the mask's blobs: one or a few
+        sel = blob == j
+        if int(sel.sum()) >= 2 * window:
+            out[sel] = savgol_filter(points_px[sel], window, 2, axis=0, mode="wrap")
+    return out
 
 
 def _smooth_closed(values: FloatArray, *, window: int) -> FloatArray:

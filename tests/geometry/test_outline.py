@@ -10,7 +10,7 @@ import pytest
 
 from applefit.camera import D435_640x480 as K
 from applefit.geometry.circle2d import CircleModel, circle_from_3_points, fit_circle
-from applefit.geometry.outline import mask_boundary, refine_outline
+from applefit.geometry.outline import mask_boundary, refine_outline, smooth_outline
 from applefit.geometry.ransac import ransac
 from applefit.synth.analytic import sphere_photo
 
@@ -70,6 +70,44 @@ def test_a_mask_as_precise_as_the_colour_edge_is_left_as_it_is(photo) -> None:
     assert not out.refined
     assert np.array_equal(out.points_px, points + np.array(origin))
     assert _distance_to_truth(out.points_px).mean() < 0.5  # the exact mask's own boundary is right
+
+
+def _bumpy_disc(center: np.ndarray, radius_px: float, *, amplitude_px: float, period_px: float,
+                size: int = 120) -> np.ndarray:
+    """A disc whose edge wobbles by +-amplitude_px with period_px along it, as a prototype grid leaves it."""
+    v, u = np.mgrid[0:size, 0:size].astype(float)
+    theta = np.arctan2(v - center[1], u - center[0])
+    waves = round(2.0 * math.pi * radius_px / period_px)
+    edge = radius_px + amplitude_px * np.sin(waves * theta)
+    out: np.ndarray = np.hypot(u - center[0], v - center[1]) <= edge
+    return out
+
+
+def test_smoothing_takes_the_bumps_out_of_the_extremes_the_sizing_reads() -> None:
+    c, r = np.array([60.3, 59.6]), 30.0
+    mask = _bumpy_disc(c, r, amplitude_px=1.2, period_px=6.0)
+    # No colour image: the bumps are all the outline has (the colour refinement would remove them itself).
+    rough = refine_outline(mask, mask_sigma_px=3.0, smooth_px=0)
+    smooth = refine_outline(mask, mask_sigma_px=3.0, smooth_px=13)
+    (_, _), r_rough = cv2.minEnclosingCircle(rough.points_px.astype(np.float32))
+    (_, _), r_smooth = cv2.minEnclosingCircle(smooth.points_px.astype(np.float32))
+    assert r_rough - r > 1.0  # the bumps' crests set the enclosing circle
+    # Within the half pixel that a pixel mask's own boundary points carry (a disc without bumps: 0.5 px).
+    assert abs(r_smooth - r) < 0.5
+    # On average the outline stays where it was: smoothing moves the crests and troughs, not the outline.
+    mean_rough = np.linalg.norm(rough.points_px - c, axis=1).mean()
+    assert np.linalg.norm(smooth.points_px - c, axis=1).mean() == pytest.approx(mean_rough, abs=0.1)
+
+
+def test_smoothing_keeps_a_circle_and_leaves_short_curves() -> None:
+    t = np.linspace(0.0, 2.0 * math.pi, 150, endpoint=False)
+    circle = np.column_stack([40 + 24 * np.cos(t), 30 + 24 * np.sin(t)])
+    speck = np.array([[5.0, 5.0], [6.0, 5.0], [6.0, 6.0], [5.0, 6.0]])
+    points = np.concatenate([circle, speck])
+    blob = np.concatenate([np.zeros(150, np.int64), np.ones(4, np.int64)])
+    out = smooth_outline(points, blob, window=13)
+    assert np.linalg.norm(out[:150] - [40, 30], axis=1) == pytest.approx(24.0, abs=0.01)
+    assert np.array_equal(out[150:], speck)
 
 
 def test_an_occluding_leaf_edge_is_not_the_silhouette() -> None:
