@@ -15,7 +15,10 @@ there every ID counts, and :func:`counted_ids` says so.
   ``radius_sigma_m`` at the median radius, so a frame that measured the apple small is not
   favoured for its smaller sigma), after
   dropping frames more than ``outlier_sigma`` of their own sigma from the weighted
-  median (a merged neighbour, a glitch). Its 1-sigma does not shrink as 1 / sqrt(frames):
+  median (a merged neighbour, a glitch), or, with at least :data:`MIN_FRAMES_FOR_SPREAD`
+  frames, more than ``outlier_sigma`` times the frames' own spread (the median absolute
+  deviation scaled to a sigma): the per-frame sigmas are cautious, so an outlier can hide
+  inside them. Its 1-sigma does not shrink as 1 / sqrt(frames):
   frames of one apple share part of their error (its shape, a mask that misses the same
   hidden part in every frame). With ``frame_correlation`` rho, the share of a frame's error
   variance that all its frames share, the variance is rho times the frames' typical
@@ -56,6 +59,13 @@ UNIQUE_COLUMNS: tuple[str, ...] = (
 #: (README, "Tracking and counting").
 FRAME_CORRELATION = 0.5
 
+#: Frames an apple needs before their own spread (median absolute deviation) bounds its outliers.
+MIN_FRAMES_FOR_SPREAD = 5
+#: The median absolute deviation of normally distributed values times this is their sigma.
+MAD_TO_SIGMA = 1.4826
+#: The smallest frame-to-frame spread (m) the outlier bound assumes: a tenth of a millimetre.
+MIN_SPREAD_M = 1e-4
+
 #: How a counted apple is defined (printed by ``applefit run`` and the report).
 COUNT_DEFINITION = "apple IDs whose track was confirmed on evidence (tentative tracks left out)"
 LEGACY_COUNT_DEFINITION = ("every apple ID (this CSV has no 'confirmed' column, so tentative tracks cannot be told "
@@ -95,7 +105,12 @@ def fuse_radius(radius_m: np.ndarray, sigma_m: np.ndarray, *, outlier_sigma: flo
     order = np.argsort(r)
     cum = np.cumsum(w[order])
     median = float(r[order][np.searchsorted(cum, 0.5 * cum[-1])])
-    keep = np.abs(r - median) <= outlier_sigma * s
+    bound = outlier_sigma * s
+    if r.size >= MIN_FRAMES_FOR_SPREAD:
+        spread = MAD_TO_SIGMA * float(np.median(np.abs(r - float(np.median(r)))))
+        # A floor so that frames agreeing to the last digit do not reject every other one.
+        bound = np.minimum(bound, outlier_sigma * max(spread, MIN_SPREAD_M))
+    keep = np.abs(r - median) <= bound
     if not keep.any():
         keep = np.abs(r - median) == np.abs(r - median).min()
     r, w = r[keep], w[keep]

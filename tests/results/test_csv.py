@@ -179,6 +179,19 @@ def test_many_frames_of_one_apple_do_not_shrink_the_fused_sigma_below_their_shar
         fuse_radius(frames, np.full(100, 0.002), frame_correlation=1.0)
 
 
+def test_an_outlier_hiding_inside_its_cautious_sigma_is_dropped_by_the_frames_own_spread():
+    from applefit.results import fuse_radius
+
+    # Nine frames agree within 0.3 mm; a tenth (a merged neighbour) is 6 mm off, within 3 of its cautious 3 mm sigma.
+    r = np.array([0.0400, 0.0403, 0.0397, 0.0401, 0.0399, 0.0402, 0.0398, 0.0400, 0.0401, 0.0460])
+    fused, _, n = fuse_radius(r, np.full(10, 0.003))
+    assert n == 9
+    assert fused == pytest.approx(0.04001, abs=1e-5)
+    # With fewer frames than MIN_FRAMES_FOR_SPREAD their spread says too little: only the sigmas bound them.
+    _, _, n_few = fuse_radius(np.array([0.0400, 0.0401, 0.0460]), np.full(3, 0.003))
+    assert n_few == 3
+
+
 def _fused_coverage(frame_correlation: float, *, n_apples: int = 3000, sigma_frame: float = 0.002) -> float:
     """Share of simulated apples (1-39 frames sharing half their error variance) whose fused 1-sigma holds the truth."""
     from applefit.results import fuse_radius
