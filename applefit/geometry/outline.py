@@ -18,6 +18,7 @@ All positions are continuous pixel coordinates (u, v) with pixel centres at inte
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -273,15 +274,26 @@ def smooth_outline(points_px: FloatArray, blob: NDArray[np.int64], *, window: in
     beyond the window, where an occluder cuts it. A curve of fewer than two windows is left as
     it is.
     """
-    # Imported here: scipy.signal loads scipy.optimize, which `applefit --help` should not wait for.
-    from scipy.signal import savgol_filter
-
+    w = _savgol_weights(window)
+    half = window // 2
     out = points_px.copy()
     for j in np.unique(blob):  # over the mask's blobs: one or a few
         sel = blob == j
         if int(sel.sum()) >= 2 * window:
-            out[sel] = savgol_filter(points_px[sel], window, 2, axis=0, mode="wrap")
+            q = points_px[sel]
+            ring = np.concatenate([q[-half:], q, q[:half]])  # a closed curve wraps around
+            out[sel] = np.lib.stride_tricks.sliding_window_view(ring, window, axis=0) @ w
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _savgol_weights(window: int) -> FloatArray:
+    """The Savitzky-Golay smoothing weights of a quadratic over ``window`` points (symmetric)."""
+    # Imported here: scipy.signal loads scipy.optimize, which `applefit --help` should not wait for.
+    from scipy.signal import savgol_coeffs
+
+    weights: FloatArray = savgol_coeffs(window, 2)
+    return weights
 
 
 def _smooth_closed(values: FloatArray, *, window: int) -> FloatArray:
