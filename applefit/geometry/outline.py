@@ -272,17 +272,14 @@ def smooth_outline(points_px: FloatArray, blob: NDArray[np.int64], *, window: in
     pixels): the bumps push the extremes outwards even where the outline is right on average.
     A local quadratic keeps an apple's curvature (a circle stays a circle) and its corners
     beyond the window, where an occluder cuts it. A curve of fewer than two windows is left as
-    it is.
+    it is; an even ``window`` counts as the next odd one.
     """
-    w = _savgol_weights(window)
-    half = window // 2
+    w = _savgol_weights(2 * (window // 2) + 1)
     out = points_px.copy()
     for j in np.unique(blob):  # over the mask's blobs: one or a few
         sel = blob == j
         if int(sel.sum()) >= 2 * window:
-            q = points_px[sel]
-            ring = np.concatenate([q[-half:], q, q[:half]])  # a closed curve wraps around
-            out[sel] = np.lib.stride_tricks.sliding_window_view(ring, window, axis=0) @ w
+            out[sel] = _closed_windows(points_px[sel], window) @ w
     return out
 
 
@@ -298,15 +295,19 @@ def _savgol_weights(window: int) -> FloatArray:
 
 def _smooth_closed(values: FloatArray, *, window: int) -> FloatArray:
     """Running median then running mean over ``window`` neighbours of a closed curve's samples."""
-    n = len(values)
-    if window < 2 or n < 2 * window:
+    if window < 2 or len(values) < 2 * window:
         return values
-    half = window // 2
-    ring = np.concatenate([values[-half:], values, values[:half]])
-    med = np.median(np.lib.stride_tricks.sliding_window_view(ring, 2 * half + 1), axis=1)
-    ring = np.concatenate([med[-half:], med, med[:half]])
-    smooth: FloatArray = np.lib.stride_tricks.sliding_window_view(ring, 2 * half + 1).mean(axis=1)
+    med = np.median(_closed_windows(values, window), axis=-1)
+    smooth: FloatArray = _closed_windows(med, window).mean(axis=-1)
     return smooth
+
+
+def _closed_windows(values: FloatArray, window: int) -> FloatArray:
+    """Each sample's ``window // 2`` neighbours either side along a closed curve: (K, ..., 2 * (window // 2) + 1)."""
+    half = window // 2
+    ring = np.concatenate([values[-half:], values, values[:half]]) if half else values
+    windows: FloatArray = np.lib.stride_tricks.sliding_window_view(ring, 2 * half + 1, axis=0)
+    return windows
 
 
 def _label_by_circle(out: Outline, *, inside_share: float, min_points: int = 8) -> None:
