@@ -107,7 +107,7 @@ def fuse_radius(radius_m: np.ndarray, sigma_m: np.ndarray, *, outlier_sigma: flo
     median = float(r[order][np.searchsorted(cum, 0.5 * cum[-1])])
     bound = outlier_sigma * s
     if r.size >= MIN_FRAMES_FOR_SPREAD:
-        spread = MAD_TO_SIGMA * float(np.median(np.abs(r - float(np.median(r)))))
+        spread = MAD_TO_SIGMA * float(np.median(np.abs(r - median)))  # about the same (weighted) median
         # A floor so that frames agreeing to the last digit do not reject every other one.
         bound = np.minimum(bound, outlier_sigma * max(spread, MIN_SPREAD_M))
     keep = np.abs(r - median) <= bound
