@@ -96,3 +96,12 @@ def test_a_bare_off_or_on_in_yaml_means_the_word_where_the_parameter_is_a_word(t
     params.write_text("detect:\n  tiles: off\n  verify: on\n  use_pose: off\n")
     cfg = load_detect_config(params)
     assert (cfg.tiles, cfg.verify, cfg.use_pose) == ("off", "on", False)
+
+
+def test_caliper_gains_are_checked() -> None:
+    from applefit.geometry.config import GeometryConfig
+
+    with pytest.raises(ConfigError, match="caliper_min_gain <= caliper_max_gain"):
+        GeometryConfig(caliper_min_gain=0.1, caliper_max_gain=0.05)
+    with pytest.raises(ConfigError, match="caliper"):
+        GeometryConfig(caliper_min_gain=-0.01)

@@ -145,9 +145,11 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
             # The caliper needs both sides of the fruit across the axis: on an occluded mask (low fill)
             # the enclosing circle, which keeps any surviving extremes, is the safer silhouette. A
             # round silhouette (caliper within caliper_min_gain of the circle) is measured better
-            # by the circle, which uses every direction.
+            # by the circle, which uses every direction. A caliper narrower than any apple's shape
+            # allows (over caliper_max_gain) has read a wrong axis or a band between two occluders.
             gain = (pc.radius_m - cal.radius_m) / pc.radius_m
-            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill and gain >= cfg.caliper_min_gain:
+            plausible = cfg.caliper_min_gain <= gain <= cfg.caliper_max_gain
+            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill and plausible:
                 sil, sil_name = cal, Method.CALIPER
     support = out.edge_support if np.isfinite(out.edge_support) else 0.0
     sil_sigma = (silhouette_sigma(sil, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx, edge_support=support)

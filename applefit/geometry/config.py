@@ -81,6 +81,9 @@ class GeometryConfig:
     # ... and only when it is at least this fraction narrower than the circle (else the fruit is round
     # and the circle, using every direction, is the more precise).
     caliper_min_gain: float = 0.03
+    # ... and at most this fraction narrower: an apple's length is at most about 1.25x its
+    # diameter, so a caliper narrower still has read a wrong axis or lost a hidden side.
+    caliper_max_gain: float = 0.2
     # Drop the sphere from the recommendation when it disagrees with the silhouette by more than this.
     max_disagreement_sigma: float = 3.0
     # Shape term of the expected radius error, as a fraction of the radius: fruit are not
@@ -110,6 +113,9 @@ class GeometryConfig:
             raise ConfigError(f"geometry residual must be 'ray' or 'orthogonal', got {self.residual!r}")
         if self.edge_erode_px < 0 or self.border_margin_px < 0 or self.mask_edge_sigma_px < 0:
             raise ConfigError("geometry edge_erode_px, border_margin_px and mask_edge_sigma_px must be >= 0")
+        if not 0 <= self.caliper_min_gain <= self.caliper_max_gain:
+            raise ConfigError(f"geometry caliper gains need 0 <= caliper_min_gain <= caliper_max_gain, "
+                              f"got {self.caliper_min_gain}, {self.caliper_max_gain}")
         if self.outline_smooth_px != 0 and (self.outline_smooth_px < 5 or self.outline_smooth_px % 2 != 1):
             raise ConfigError(f"geometry outline_smooth_px must be 0 (off) or an odd number >= 5, "
                               f"got {self.outline_smooth_px}")

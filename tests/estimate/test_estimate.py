@@ -302,6 +302,29 @@ def test_caliper_reads_the_width_across_the_stem_axis():
     assert math.isnan(est.caliper_radius)
 
 
+def test_an_apple_between_two_nearer_stems_is_not_sized_by_the_band_between_them() -> None:
+    """Both sides of an 80 mm apple at 0.6 m hidden: the caliper reads the visible band, 0.6 of the width.
+
+    No apple is that much longer than wide, so the arc of its silhouette above and below sizes it.
+    """
+    center, radius = np.array([0.02, 0.01, 0.6]), 0.04
+    z = sphere_depth(K, center, radius)
+    silhouette = np.isfinite(z)
+    z = add_depth_noise(z, rng=np.random.default_rng(3), scale=1.0, correlation_px=5.0)
+    u0, _ = K.project(center)
+    hidden = np.abs(np.arange(K.width)[None, :] - u0) > 0.6 * radius * K.fx / center[2]
+    hidden = np.broadcast_to(hidden, silhouette.shape)
+    visible = silhouette & ~hidden
+    depth = np.where(visible, np.round(np.nan_to_num(z) * 1000), 0).astype(np.uint16)
+    depth[hidden] = 450  # the stems, 15 cm in front
+    (est,) = estimate_apples(depth, K, [visible])
+    assert 2000 * (est.caliper_radius - radius) < -25.0  # the band's width, not the apple's
+    assert est.method != "caliper"
+    assert 2000 * abs(est.radius - radius) <= 1.0, est.method_reason
+    (trusting,) = estimate_apples(depth, K, [visible], caliper_max_gain=1.0)
+    assert trusting.method == "caliper"
+
+
 @pytest.mark.parametrize("leaf_below_px", [0.0, -10.0])
 def test_an_apple_half_hidden_by_a_nearer_leaf_is_sized_by_its_own_silhouette(leaf_below_px: float) -> None:
     """A leaf 20 cm in front hides the lower half (or two thirds) of an 80 mm apple at 0.6 m."""
