@@ -20,6 +20,7 @@ from applefit.estimate.checks import check_depth, check_keypoints, check_masks, 
 from applefit.estimate.fusion import recommend
 from applefit.geometry.axis import axis_status, stem_axis, thesis_theta
 from applefit.geometry.circle import (
+    CircleEstimate,
     caliper_circle,
     enclosing_circle_px,
     mask_outline,
@@ -30,7 +31,7 @@ from applefit.geometry.cloud import backproject, depth_gate, depth_to_metres, er
 from applefit.geometry.config import GeometryConfig
 from applefit.geometry.outline import refine_outline
 from applefit.geometry.sphere import SphereFit, expected_radius_sigma, fit_sphere
-from applefit.geometry.uncertainty import silhouette_sigma
+from applefit.geometry.uncertainty import silhouette_sigma, sphere_sigma
 from applefit.results import AppleEstimate, AppleStatus, CaliperAxisSource, Method
 
 
@@ -46,6 +47,20 @@ def _cap_angle_deg(points: np.ndarray, center: np.ndarray) -> float:
     view = -center / np.linalg.norm(center)
     ang = np.degrees(np.arccos(np.clip(d @ view, -1.0, 1.0)))
     return float(np.percentile(ang, 98))
+
+
+def _nearer_the_sphere(caliper: CircleEstimate, circle: CircleEstimate, sphere: SphereFit | None,
+                       sphere_sigma_m: float) -> tuple[CircleEstimate, Method]:
+    """Of two silhouette estimates that cannot both be right, the one nearer the sphere fit.
+
+    The sphere decides only when it can tell them apart (its 1-sigma under half their
+    difference); otherwise the circle, which uses every direction, is kept.
+    """
+    if sphere is None or not sphere.ok or not sphere_sigma_m < 0.5 * abs(caliper.radius_m - circle.radius_m):
+        return circle, Method.CIRCLE_PC
+    if abs(caliper.radius_m - sphere.radius) < abs(circle.radius_m - sphere.radius):
+        return caliper, Method.CALIPER
+    return circle, Method.CIRCLE_PC
 
 
 def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: float, k: CameraIntrinsics,
@@ -125,35 +140,6 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     fill = n_px / max(math.pi * out.circle_px[2] ** 2, 1.0)
     out.mask_fill = float(fill)
     n_eff = max(len(pts) / cfg.noise_correlation_px, 1.0)
-    pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px,
-                            silhouette=silhouette)
-    out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
-    sil, sil_name = pc, Method.CIRCLE_PC
-    if np.isfinite(pc.radius_m):
-        cone = pc.center / np.linalg.norm(pc.center)
-        stem = None
-        if kp is not None:
-            stem, _, _, _ = stem_axis(kp, k, pc.center, pc.radius_m)
-            out.caliper_axis_source = CaliperAxisSource.KEYPOINTS if stem is not None else CaliperAxisSource.NONE
-        if stem is None and cfg.assume_stem_up:
-            stem, out.caliper_axis_source = np.array([0.0, -1.0, 0.0]), CaliperAxisSource.ASSUMED_UP
-        if stem is not None:
-            cal = caliper_circle(outline, pts, k, cone_axis=cone, stem_axis=stem, edge_px=caliper_edge_px)
-            out.caliper_center, out.caliper_radius = cal.center, cal.radius_m
-            if not np.isfinite(cal.radius_m):
-                out.caliper_axis_source = CaliperAxisSource.NONE
-            # The caliper needs both sides of the fruit across the axis: on an occluded mask (low fill)
-            # the enclosing circle, which keeps any surviving extremes, is the safer silhouette. A
-            # round silhouette (caliper within caliper_min_gain of the circle) is measured better
-            # by the circle, which uses every direction. A caliper narrower than any apple's shape
-            # allows (over caliper_max_gain) has read a wrong axis or a band between two occluders.
-            gain = (pc.radius_m - cal.radius_m) / pc.radius_m
-            plausible = cfg.caliper_min_gain <= gain <= cfg.caliper_max_gain
-            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill and plausible:
-                sil, sil_name = cal, Method.CALIPER
-    support = out.edge_support if np.isfinite(out.edge_support) else 0.0
-    sil_sigma = (silhouette_sigma(sil, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx, edge_support=support)
-                 if np.isfinite(sil.radius_m) else math.nan)
 
     sphere: SphereFit | None = None
     if len(pts) >= cfg.min_points:
@@ -176,6 +162,51 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
             out.disagreement_m = sphere.radius - thesis.radius_m
         out.sphere_status = sphere.status
 
+    pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px,
+                            silhouette=silhouette)
+    out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
+    sil, sil_name = pc, Method.CIRCLE_PC
+    note = ""
+    if np.isfinite(pc.radius_m):
+        cone = pc.center / np.linalg.norm(pc.center)
+        stem = None
+        if kp is not None:
+            stem, _, _, _ = stem_axis(kp, k, pc.center, pc.radius_m)
+            out.caliper_axis_source = CaliperAxisSource.KEYPOINTS if stem is not None else CaliperAxisSource.NONE
+        if stem is None and cfg.assume_stem_up:
+            stem, out.caliper_axis_source = np.array([0.0, -1.0, 0.0]), CaliperAxisSource.ASSUMED_UP
+        if stem is not None:
+            cal = caliper_circle(outline, pts, k, cone_axis=cone, stem_axis=stem, edge_px=caliper_edge_px)
+            out.caliper_center, out.caliper_radius = cal.center, cal.radius_m
+            if not np.isfinite(cal.radius_m):
+                out.caliper_axis_source = CaliperAxisSource.NONE
+            # The caliper needs both sides of the fruit across the axis: on an occluded mask (low fill)
+            # the enclosing circle, which keeps any surviving extremes, is the safer silhouette. A
+            # round silhouette (caliper within caliper_min_gain of the circle) is measured better
+            # by the circle, which uses every direction.
+            gain = (pc.radius_m - cal.radius_m) / pc.radius_m
+            if np.isfinite(cal.radius_m) and fill >= cfg.caliper_min_fill and gain >= cfg.caliper_min_gain:
+                if gain <= cfg.caliper_max_gain:
+                    sil, sil_name = cal, Method.CALIPER
+                else:
+                    # Narrower than any apple's shape allows: one of the two read a wrong outline (a
+                    # wrong axis, a band between two occluders; or a mask leaking onto a neighbour,
+                    # which widens the circle). The sphere, which does not use the outline, decides.
+                    judge = math.nan
+                    if sphere is not None and sphere.ok:
+                        at_circle = expected_radius_sigma(fit_pts, np.concatenate([pc.center, [pc.radius_m]]),
+                                                          noise_sigma_m=noise.sigma_z_m(z_med),
+                                                          covariance_inflation=len(fit_pts) / n_eff)
+                        judge = sphere_sigma(sphere, cfg, out.cap_angle_deg, at_circle, fill)
+                    sil, sil_name = _nearer_the_sphere(cal, pc, sphere, judge)
+                    tells = judge < 0.5 * abs(cal.radius_m - pc.radius_m)
+                    decided = "nearer the sphere" if tells else "the sphere cannot tell them apart"
+                    note = (f"caliper {100 * gain:.0f} % narrower than circle_pc, more than an "
+                            f"apple's shape allows: {sil_name} kept ({decided})")
+    support = out.edge_support if np.isfinite(out.edge_support) else 0.0
+    sil_sigma = (silhouette_sigma(sil, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx, edge_support=support)
+                 if np.isfinite(sil.radius_m) else math.nan)
+
     expected = math.nan
     if sphere is not None and sphere.ok and np.isfinite(sil.radius_m):
         # How precise a sphere fit can be here, judged at the silhouette's sphere (not the fit's own).
@@ -192,6 +223,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         sil_sigma = math.hypot(silhouette_sigma(pc, fill=1.0, n_eff=n_eff, cfg=cfg, focal_px=k.fx,
                                                 edge_support=support), cut_m)
     recommend(out, sphere, sil, sil_name, sil_sigma, cfg, expected)
+    if note:
+        out.method_reason += "; " + note
     if sphere is None:
         out.status = AppleStatus.TOO_FEW_POINTS
     elif not sphere.ok:

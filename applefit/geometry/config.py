@@ -81,8 +81,10 @@ class GeometryConfig:
     # ... and only when it is at least this fraction narrower than the circle (else the fruit is round
     # and the circle, using every direction, is the more precise).
     caliper_min_gain: float = 0.03
-    # ... and at most this fraction narrower: an apple's length is at most about 1.25x its
-    # diameter, so a caliper narrower still has read a wrong axis or lost a hidden side.
+    # Up to this fraction narrower, the caliper is the silhouette estimate. An apple's length is at
+    # most about 1.25x its diameter, so beyond it one of the two read a wrong outline (a wrong
+    # axis, a band between occluders, a mask leaking onto a neighbour): the one nearer the sphere
+    # fit's radius is kept (no sphere: the circle).
     caliper_max_gain: float = 0.2
     # Drop the sphere from the recommendation when it disagrees with the silhouette by more than this.
     max_disagreement_sigma: float = 3.0

@@ -321,8 +321,23 @@ def test_an_apple_between_two_nearer_stems_is_not_sized_by_the_band_between_them
     assert 2000 * (est.caliper_radius - radius) < -25.0  # the band's width, not the apple's
     assert est.method != "caliper"
     assert 2000 * abs(est.radius - radius) <= 1.0, est.method_reason
+    assert "more than an apple's shape allows: circle_pc kept (nearer the sphere)" in est.method_reason
     (trusting,) = estimate_apples(depth, K, [visible], caliper_max_gain=1.0)
     assert trusting.method == "caliper"
+
+
+def test_a_mask_leaking_onto_a_neighbour_below_is_sized_by_the_caliper() -> None:
+    """The mask takes in a 50 mm apple touching an 80 mm one from below: the circle spans both, the caliper not."""
+    ca, ra = np.array([0.02, -0.01, 0.6]), 0.04
+    cb, rb = ca + np.array([0.0, ra + 0.025, 0.01]), 0.025
+    z = np.fmin(sphere_depth(K, ca, ra), sphere_depth(K, cb, rb))
+    z = add_depth_noise(z, rng=np.random.default_rng(3), scale=1.0, correlation_px=5.0)
+    mask = np.isfinite(z)
+    depth = np.where(mask, np.round(np.nan_to_num(z) * 1000), 0).astype(np.uint16)
+    (est,) = estimate_apples(depth, K, [mask])
+    assert 2000 * (est.circle_pc_radius - ra) > 40.0
+    assert "caliper kept (nearer the sphere)" in est.method_reason
+    assert 2000 * abs(est.radius - ra) <= 1.0, est.method_reason
 
 
 @pytest.mark.parametrize("leaf_below_px", [0.0, -10.0])

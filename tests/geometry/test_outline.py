@@ -61,6 +61,24 @@ def test_refinement_recovers_the_outline_of_a_dilated_or_eroded_mask(photo, chan
     assert np.sign(out.mean_shift_px) == (-1 if change == "dilate" else 1)
 
 
+@pytest.mark.parametrize("change", ["dilate", "erode"])
+def test_a_low_contrast_apple_is_refined_too(change: str) -> None:
+    """A yellow-green apple on a green background in a noisy image: Fisher's d' between 1 and 2."""
+    rgb, _, visible, _ = sphere_photo(K, CENTER, RADIUS, apple_rgb=(120, 105, 60), background_rgb=(95, 110, 70))
+    rgb = np.clip(rgb + np.random.default_rng(0).normal(0.0, 16.0, rgb.shape), 0, 255).astype(np.uint8)
+    op = cv2.dilate if change == "dilate" else cv2.erode
+    mask = op(visible.astype(np.uint8), KERNEL, iterations=2) > 0
+    rows, cols, origin = _crop(mask)
+    out = refine_outline(mask[rows, cols], rgb=rgb[rows, cols], origin_px=origin, mask_sigma_px=3.0)
+    assert out.refined
+    assert _distance_to_truth(out.points_px).mean() < 0.5
+    # The colour models overlap: a stricter separation leaves the 2 px error in place.
+    strict = refine_outline(mask[rows, cols], rgb=rgb[rows, cols], origin_px=origin, mask_sigma_px=3.0,
+                            min_separation=2.0)
+    assert not strict.refined
+    assert _distance_to_truth(strict.points_px).mean() > 1.5
+
+
 def test_a_mask_as_precise_as_the_colour_edge_is_left_as_it_is(photo) -> None:
     rgb, depth, visible, _ = photo
     rows, cols, origin = _crop(visible)
