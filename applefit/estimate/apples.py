@@ -50,17 +50,17 @@ def _cap_angle_deg(points: np.ndarray, center: np.ndarray) -> float:
 
 
 def _nearer_the_sphere(caliper: CircleEstimate, circle: CircleEstimate, sphere: SphereFit | None,
-                       sphere_sigma_m: float) -> tuple[CircleEstimate, Method]:
-    """Of two silhouette estimates that cannot both be right, the one nearer the sphere fit.
+                       sphere_sigma_m: float) -> tuple[CircleEstimate, Method, bool]:
+    """Of two silhouette estimates that cannot both be right, the one nearer the sphere fit, and whether it decided.
 
-    The sphere decides only when it can tell them apart (its 1-sigma under half their
-    difference); otherwise the circle, which uses every direction, is kept.
+    The sphere decides only when it can tell them apart (its 1-sigma ``sphere_sigma_m`` under
+    half their difference; NaN never does); otherwise the circle, which uses every direction, is kept.
     """
     if sphere is None or not sphere.ok or not sphere_sigma_m < 0.5 * abs(caliper.radius_m - circle.radius_m):
-        return circle, Method.CIRCLE_PC
+        return circle, Method.CIRCLE_PC, False
     if abs(caliper.radius_m - sphere.radius) < abs(circle.radius_m - sphere.radius):
-        return caliper, Method.CALIPER
-    return circle, Method.CIRCLE_PC
+        return caliper, Method.CALIPER, True
+    return circle, Method.CIRCLE_PC, True
 
 
 def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: float, k: CameraIntrinsics,
@@ -141,6 +141,11 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     out.mask_fill = float(fill)
     n_eff = max(len(pts) / cfg.noise_correlation_px, 1.0)
 
+    def expected_at(circle: CircleEstimate) -> float:
+        """How precise a sphere fit can be here, judged at ``circle``'s sphere (not the fit's own)."""
+        return expected_radius_sigma(fit_pts, np.concatenate([circle.center, [circle.radius_m]]),
+                                     noise_sigma_m=noise.sigma_z_m(z_med), covariance_inflation=len(fit_pts) / n_eff)
+
     sphere: SphereFit | None = None
     if len(pts) >= cfg.min_points:
         fit_pts = pts
@@ -192,27 +197,17 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
                     # Narrower than any apple's shape allows: one of the two read a wrong outline (a
                     # wrong axis, a band between two occluders; or a mask leaking onto a neighbour,
                     # which widens the circle). The sphere, which does not use the outline, decides.
-                    judge = math.nan
-                    if sphere is not None and sphere.ok:
-                        at_circle = expected_radius_sigma(fit_pts, np.concatenate([pc.center, [pc.radius_m]]),
-                                                          noise_sigma_m=noise.sigma_z_m(z_med),
-                                                          covariance_inflation=len(fit_pts) / n_eff)
-                        judge = sphere_sigma(sphere, cfg, out.cap_angle_deg, at_circle, fill)
-                    sil, sil_name = _nearer_the_sphere(cal, pc, sphere, judge)
-                    tells = judge < 0.5 * abs(cal.radius_m - pc.radius_m)
-                    decided = "nearer the sphere" if tells else "the sphere cannot tell them apart"
-                    note = (f"caliper {100 * gain:.0f} % narrower than circle_pc, more than an "
-                            f"apple's shape allows: {sil_name} kept ({decided})")
+                    judge = (sphere_sigma(sphere, cfg, out.cap_angle_deg, expected_at(pc), fill)
+                             if sphere is not None and sphere.ok else math.nan)
+                    sil, sil_name, decided = _nearer_the_sphere(cal, pc, sphere, judge)
+                    note = (f"caliper {100 * gain:.0f} % narrower than circle_pc, more than an apple's shape "
+                            f"allows: {sil_name} kept "
+                            f"({'nearer the sphere' if decided else 'the sphere cannot tell them apart'})")
     support = out.edge_support if np.isfinite(out.edge_support) else 0.0
     sil_sigma = (silhouette_sigma(sil, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx, edge_support=support)
                  if np.isfinite(sil.radius_m) else math.nan)
 
-    expected = math.nan
-    if sphere is not None and sphere.ok and np.isfinite(sil.radius_m):
-        # How precise a sphere fit can be here, judged at the silhouette's sphere (not the fit's own).
-        expected = expected_radius_sigma(fit_pts, np.concatenate([sil.center, [sil.radius_m]]),
-                                         noise_sigma_m=noise.sigma_z_m(z_med),
-                                         covariance_inflation=len(fit_pts) / n_eff)
+    expected = expected_at(sil) if sphere is not None and sphere.ok and np.isfinite(sil.radius_m) else math.nan
     if out.touches_border and np.isfinite(pc.radius_m):
         # A mask cut by the image border has a truncated silhouette: the caliper is meaningless and
         # the circle may have lost up to the depth of the cut (how far its circle leaves the image).

@@ -84,7 +84,8 @@ class GeometryConfig:
     # Up to this fraction narrower, the caliper is the silhouette estimate. An apple's length is at
     # most about 1.25x its diameter, so beyond it one of the two read a wrong outline (a wrong
     # axis, a band between occluders, a mask leaking onto a neighbour): the one nearer the sphere
-    # fit's radius is kept (no sphere: the circle).
+    # fit's radius is kept where the sphere can tell them apart (its 1-sigma under half their
+    # difference), else the circle.
     caliper_max_gain: float = 0.2
     # Drop the sphere from the recommendation when it disagrees with the silhouette by more than this.
     max_disagreement_sigma: float = 3.0
