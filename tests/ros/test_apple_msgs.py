@@ -193,8 +193,9 @@ def test_apples_and_full_data_equal_apples_json_for_the_same_frames(bag, tmp_pat
             last[0] = time.monotonic()
         return callback
 
-    est = start("applefit_ros.apple_estimator", {"masks": "gt", "queue_size": 30, "stats_period_s": 1.0},
-                env, logs["est"])
+    gt_wait_s = 5.0  # the default, named so that the quiet wait below covers it
+    est = start("applefit_ros.apple_estimator", {"masks": "gt", "queue_size": 30, "stats_period_s": 1.0,
+                                                 "gt_wait_s": gt_wait_s}, env, logs["est"])
     play = None
     try:
         with ros_context(env) as ctx:
@@ -219,9 +220,11 @@ def test_apples_and_full_data_equal_apples_json_for_the_same_frames(bag, tmp_pat
                 deadline = time.monotonic() + 60
                 while time.monotonic() < deadline and play.poll() is None:
                     ex.spin_once(timeout_sec=0.1)
-                # Then until the estimator is done: nothing new for 3 s (a frame waits at most gt_wait_s).
+                # Then until the estimator is done: nothing new for longer than a frame may wait for its
+                # ground truth (gt_wait_s), so a frame still waiting is not cut off.
                 deadline = time.monotonic() + 30
-                while time.monotonic() < deadline and (time.monotonic() - last[0] < 3.0 or not got["json"]):
+                quiet_s = gt_wait_s + 1.5
+                while time.monotonic() < deadline and (time.monotonic() - last[0] < quiet_s or not got["json"]):
                     ex.spin_once(timeout_sec=0.1)
             finally:
                 ex.shutdown()
