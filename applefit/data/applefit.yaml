@@ -32,6 +32,7 @@ geometry:
   refine_outline: true         # move the outline onto the colour edge; label occlusion boundaries by depth
   refine_search_px: 4.0        # how far along each outline normal the refinement looks, pixels
   outline_smooth_px: 13        # smooth a detector mask's outline over this many points (odd; its bumps are noise); 0 = off
+  leak_cut: true               # outline a detector's mask without the part whose depth lies off the apple's sphere (a neighbour)
   circle_edge_px: 0.0          # widen the silhouette cone by this many pixels
   assume_stem_up: true         # no visible keypoints: caliper across image-up (apples hang stem-up)
   caliper_edge_px: 0.33        # widen the caliper half-width by this many pixels

@@ -29,10 +29,18 @@ from applefit.geometry.circle import (
 )
 from applefit.geometry.cloud import backproject, depth_gate, depth_to_metres, erode, mask_pixels, statistical_outliers
 from applefit.geometry.config import GeometryConfig
-from applefit.geometry.outline import refine_outline
+from applefit.geometry.leak import beyond_sphere, without_leak
+from applefit.geometry.outline import EDGE_SIGMA_PX, refine_outline
 from applefit.geometry.sphere import SphereFit, expected_radius_sigma, fit_sphere
 from applefit.geometry.uncertainty import silhouette_sigma, sphere_sigma
-from applefit.results import AppleEstimate, AppleStatus, CaliperAxisSource, Method
+from applefit.results import AppleEstimate, AppleStatus, CaliperAxisSource, Method, SphereStatus
+
+#: A mask's pixels count as a neighbour's when they lie farther outside the apple's sphere than this
+#: share of its radius and this many depth-noise sigmas (applefit.geometry.leak).
+LEAK_RADIUS_SHARE = 0.3
+LEAK_NOISE_SIGMA = 3.0
+#: ... and only when the rest keeps at least this share of the mask (else the sphere is in doubt).
+LEAK_MIN_KEPT = 0.5
 
 
 def _touches_border(mask: np.ndarray, margin: int) -> bool:
@@ -91,27 +99,29 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         return out
     out.circle_center, out.circle_radius = thesis.center, thesis.radius_m
 
-    circle_edge_px, caliper_edge_px = cfg.circle_edge_px, cfg.caliper_edge_px
-    region = crop
-    silhouette = None
-    if cfg.refine_outline:
-        refined = refine_outline(crop, rgb=None if rgb is None else rgb[y0:y1, x0:x1], depth_m=depth_c,
-                                 search_px=cfg.refine_search_px, mask_sigma_px=cfg.mask_edge_sigma_px,
-                                 smooth_px=cfg.outline_smooth_px, origin_px=(x0, y0), image_shape=k.shape)
-        silhouette = refined.silhouette if cfg.occlusion_aware else None
+    rgb_c = None if rgb is None else rgb[y0:y1, x0:x1]
+
+    def outline_of(apple: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, bool]:
+        """Outline points (image px), silhouette labels, the apple's own pixels, whether refined."""
+        if not cfg.refine_outline:
+            return mask_outline(apple) + np.array([x0, y0], np.float32), None, apple, False
+        refined = refine_outline(apple, rgb=rgb_c, depth_m=depth_c, search_px=cfg.refine_search_px,
+                                 mask_sigma_px=cfg.mask_edge_sigma_px, smooth_px=cfg.outline_smooth_px,
+                                 origin_px=(x0, y0), image_shape=k.shape)
         out.silhouette_share = refined.silhouette_share
+        labels = refined.silhouette if cfg.occlusion_aware else None
         if refined.refined:
-            outline = refined.points_px.astype(np.float32)
             out.outline_shift_px, out.edge_support = refined.mean_shift_px, refined.edge_support
-            circle_edge_px = caliper_edge_px = 0.0  # the points lie on the boundary, not on pixel centres
             # The apple's own pixels: inside the refined outline (a wide mask's rim is background).
-            region = refined.to_mask(crop.shape, origin_px=(x0, y0))
-        else:
-            # An outline as precise as the colour edge stays as it is: its pixel centres, as the
-            # circle methods take them without refinement.
-            outline = (refined.points_px - 0.5 * refined.normals).astype(np.float32)
-    else:
-        outline = mask_outline(crop) + np.array([x0, y0], np.float32)
+            return (refined.points_px.astype(np.float32), labels, refined.to_mask(apple.shape, origin_px=(x0, y0)),
+                    True)
+        # An outline as precise as the colour edge stays as it is: its pixel centres, as the
+        # circle methods take them without refinement.
+        return (refined.points_px - 0.5 * refined.normals).astype(np.float32), labels, apple, False
+
+    outline, silhouette, region, on_boundary = outline_of(crop)
+    # Refined points lie on the boundary, not on pixel centres.
+    circle_edge_px, caliper_edge_px = (0.0, 0.0) if on_boundary else (cfg.circle_edge_px, cfg.caliper_edge_px)
 
     # Points: eroded mask (flying pixels sit on the edge) when enough survive, then a depth gate.
     u, v, z = mask_pixels(region, depth_c)
@@ -167,11 +177,29 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
             out.disagreement_m = sphere.radius - thesis.radius_m
         out.sphere_status = sphere.status
 
+    notes: list[str] = []
+    if (cfg.leak_cut and sphere is not None and sphere.status == SphereStatus.OK
+            and cfg.mask_edge_sigma_px > EDGE_SIGMA_PX):
+        # A detector's mask drawn over a neighbour too: outline only the part on this apple's sphere
+        # (the fit's consensus). Beyond a share of the radius or the depth noise, whichever is larger.
+        threshold = max(LEAK_RADIUS_SHARE * sphere.radius, LEAK_NOISE_SIGMA * noise.sigma_z_m(z_med))
+        leak = beyond_sphere(crop, depth_c, k, center_m=sphere.center, radius_m=sphere.radius,
+                             threshold_m=threshold, origin_px=(x0, y0))
+        if leak.any():
+            kept = without_leak(crop, leak)
+            if kept.sum() >= LEAK_MIN_KEPT * n_px:
+                outline, silhouette, region, on_boundary = outline_of(kept)
+                circle_edge_px, caliper_edge_px = ((0.0, 0.0) if on_boundary
+                                                   else (cfg.circle_edge_px, cfg.caliper_edge_px))
+                fill = float(kept.sum()) / max(math.pi * enclosing_circle_px(kept)[2] ** 2, 1.0)
+                out.mask_fill = fill
+                notes.append(f"{100 * leak.sum() / n_px:.0f} % of the mask lies off the apple's sphere "
+                             f"(a neighbour): outlined without it")
+
     pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px,
                             silhouette=silhouette)
     out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
     sil, sil_name = pc, Method.CIRCLE_PC
-    note = ""
     if np.isfinite(pc.radius_m):
         cone = pc.center / np.linalg.norm(pc.center)
         stem = None
@@ -200,7 +228,7 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
                     judge = (sphere_sigma(sphere, cfg, out.cap_angle_deg, expected_at(pc), fill)
                              if sphere is not None and sphere.ok else math.nan)
                     sil, sil_name, decided = _nearer_the_sphere(cal, pc, sphere, judge)
-                    note = (f"caliper {100 * gain:.0f} % narrower than circle_pc, more than an apple's shape "
+                    notes.append(f"caliper {100 * gain:.0f} % narrower than circle_pc, more than an apple's shape "
                             f"allows: {sil_name} kept "
                             f"({'nearer the sphere' if decided else 'the sphere cannot tell them apart'})")
     support = out.edge_support if np.isfinite(out.edge_support) else 0.0
@@ -218,8 +246,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         sil_sigma = math.hypot(silhouette_sigma(pc, fill=1.0, n_eff=n_eff, cfg=cfg, focal_px=k.fx,
                                                 edge_support=support), cut_m)
     recommend(out, sphere, sil, sil_name, sil_sigma, cfg, expected)
-    if note:
-        out.method_reason += "; " + note
+    if notes:
+        out.method_reason = "; ".join([out.method_reason, *notes])
     if sphere is None:
         out.status = AppleStatus.TOO_FEW_POINTS
     elif not sphere.ok:

@@ -12,6 +12,8 @@ Per apple (:func:`applefit.estimate_apples` drives it, parameters in :class:`Geo
    Taubin's algebraic fit on the consensus seeds Levenberg-Marquardt least squares whose
    residuals run along the viewing rays (stereo depth errors do; orthogonal distances shrink
    small caps); the radius prior holds after refinement too (refit at the bound).
+   A detector's mask drawn over a neighbour too: the part whose points lie well off the fitted
+   sphere (:func:`beyond_sphere`) is left out of the outline the circles read.
 4. Perspective-correct circle (:func:`perspective_circle`): the silhouette is the cone tangent
    to the sphere; its half-angle is measured in a virtual camera looking along the cone axis and
    the center distance is solved so that the sphere's front surface meets the measured depths.
@@ -33,6 +35,7 @@ from applefit.geometry.bounds import radius_crb_m
 from applefit.geometry.circle import CircleEstimate, caliper_circle, perspective_circle, thesis_circle
 from applefit.geometry.cloud import backproject, depth_to_metres, save_ply, statistical_outliers
 from applefit.geometry.config import GeometryConfig
+from applefit.geometry.leak import beyond_sphere
 from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
 from applefit.geometry.plane import PlaneModel
 from applefit.geometry.ransac import BatchModel, RansacResult, ransac
@@ -49,6 +52,7 @@ __all__ = [
     "SphereFit",
     "SphereModel",
     "backproject",
+    "beyond_sphere",
     "caliper_circle",
     "depth_to_metres",
     "fit_sphere",

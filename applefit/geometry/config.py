@@ -67,6 +67,9 @@ class GeometryConfig:
     # Size a partly hidden apple by its own silhouette points only (outline points on an
     # occluder's edge left out; a circle fitted to the silhouette arc).
     occlusion_aware: bool = True
+    # Outline an approximate (detector's) mask without the part whose depth lies off the apple's
+    # fitted sphere: a neighbour the mask was drawn over (applefit.geometry.leak).
+    leak_cut: bool = True
     # The perspective-correct circle widens the cone by this many pixels: outline pixel
     # centers lie inside the true silhouette.
     circle_edge_px: float = 0.0

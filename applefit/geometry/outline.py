@@ -29,6 +29,10 @@ from numpy.typing import NDArray
 from applefit.geometry.circle2d import CircleModel
 from applefit.geometry.ransac import ransac
 
+#: 1-sigma of an outline point placed on a clear colour edge, pixels: a mask at least this
+#: precise is exact (never refined).
+EDGE_SIGMA_PX = 0.5
+
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
@@ -165,7 +169,7 @@ def _fisher_projection(lab: NDArray[np.float32], inner: NDArray[np.bool_],
 def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = None,
                    depth_m: FloatArray | None = None, search_px: float = 4.0, step_px: float = 0.25,
                    min_separation: float = 1.0, min_step: float = 0.5, occlusion_margin_m: float = 0.02,
-                   mask_sigma_px: float = 3.0, edge_sigma_px: float = 0.5,
+                   mask_sigma_px: float = 3.0, edge_sigma_px: float = EDGE_SIGMA_PX,
                    border_px: float = 1.0, smooth_points: int = 13, inside_share: float = 0.15,
                    smooth_px: int = 13, image_shape: tuple[int, int] | None = None,
                    origin_px: tuple[float, float] = (0.0, 0.0)) -> Outline:

@@ -340,6 +340,44 @@ def test_a_mask_leaking_onto_a_neighbour_below_is_sized_by_the_caliper() -> None
     assert 2000 * abs(est.radius - ra) <= 1.0, est.method_reason
 
 
+def _two_apples(offset_m: np.ndarray, *, rb: float = 0.03) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Depth of an 80 mm apple at 0.6 m and a neighbour at ``offset_m`` from it; their joint mask; truth."""
+    ca, ra = np.array([0.0, 0.0, 0.6]), 0.04
+    za, zb = sphere_depth(K, ca, ra), sphere_depth(K, ca + offset_m, rb)
+    z = add_depth_noise(np.fmin(za, zb), rng=np.random.default_rng(5), scale=1.0, correlation_px=5.0)
+    depth = np.where(np.isfinite(z), np.round(np.nan_to_num(z) * 1000), 0).astype(np.uint16)
+    return depth, np.isfinite(za), np.isfinite(zb), ra
+
+
+def test_a_detectors_mask_drawn_over_a_neighbour_is_outlined_without_it() -> None:
+    """A detector's mask takes in the visible half of a 60 mm apple behind an 80 mm one at 0.6 m.
+
+    The neighbour's pixels lie well off the sphere fitted to the apple: the outline leaves them out.
+    """
+    depth, a, b, ra = _two_apples(np.array([0.06, 0.0, 0.08]))
+    u_b, _ = K.project(np.array([0.06, 0.0, 0.68]))
+    mask = a | (b & (np.arange(K.width)[None, :] < u_b))
+    cfg = {"mask_edge_sigma_px": 3.0}  # as the pipeline measures a detector's masks
+    (est,) = estimate_apples(depth, K, [mask], **cfg)
+    assert "lies off the apple's sphere" in est.method_reason
+    assert 2000 * abs(est.radius - ra) <= 2.0, est.method_reason
+    (uncut,) = estimate_apples(depth, K, [mask], leak_cut=False, **cfg)
+    assert 2000 * abs(uncut.circle_pc_radius - ra) > 10.0
+    # An exact mask is the user's word: it is never cut.
+    (exact,) = estimate_apples(depth, K, [mask])
+    assert "off the apple's sphere" not in exact.method_reason
+
+
+def test_a_detectors_wide_mask_over_the_background_is_not_taken_for_a_neighbour() -> None:
+    """A mask 3 px wider than the apple all round, over the background: a rim, not a neighbour's region."""
+    depth, a, _, _ = _two_apples(np.array([0.0, 0.0, 1.0]), rb=0.6)  # a big ball 40 cm behind
+    wide = cv2.dilate(a.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))).astype(bool)
+    (est,) = estimate_apples(depth, K, [wide], mask_edge_sigma_px=3.0)
+    assert "off the apple's sphere" not in est.method_reason
+    (uncut,) = estimate_apples(depth, K, [wide], mask_edge_sigma_px=3.0, leak_cut=False)
+    assert est.radius == uncut.radius
+
+
 @pytest.mark.parametrize("leaf_below_px", [0.0, -10.0])
 def test_an_apple_half_hidden_by_a_nearer_leaf_is_sized_by_its_own_silhouette(leaf_below_px: float) -> None:
     """A leaf 20 cm in front hides the lower half (or two thirds) of an 80 mm apple at 0.6 m."""
