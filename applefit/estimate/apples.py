@@ -1,8 +1,9 @@
 """estimate_apples: from depth, intrinsics and masks to one result per apple; estimate_points for a bare cloud.
 
-Per apple (:func:`_estimate_one`): the thesis circle (exact formulas), the perspective-correct
-circle, the caliper width across the stem axis, a robust sphere fit on the mask's back-projected
-depth, the recommended estimate that weights the sphere and a silhouette estimate (caliper or
+Per apple (:func:`_estimate_one`): the thesis circle (exact formulas), a robust sphere fit on the
+mask's back-projected depth, the perspective-correct circle and the caliper width across the stem
+axis (on the outline without any part of a detector's mask that lies off the sphere: a
+neighbour), the recommended estimate that weights the sphere and a silhouette estimate (caliper or
 circle) by their expected variances (:func:`~applefit.estimate.fusion.recommend`), and the stem axis.
 """
 
@@ -101,10 +102,11 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
 
     rgb_c = None if rgb is None else rgb[y0:y1, x0:x1]
 
-    def outline_of(apple: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, bool]:
-        """Outline points (image px), silhouette labels, the apple's own pixels, whether refined."""
+    def outline_of(apple: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, tuple[float, float]]:
+        """Outline points (image px), silhouette labels, the apple's own pixels, (circle, caliper) edge px."""
+        pixel_centres = (cfg.circle_edge_px, cfg.caliper_edge_px)
         if not cfg.refine_outline:
-            return mask_outline(apple) + np.array([x0, y0], np.float32), None, apple, False
+            return mask_outline(apple) + np.array([x0, y0], np.float32), None, apple, pixel_centres
         refined = refine_outline(apple, rgb=rgb_c, depth_m=depth_c, search_px=cfg.refine_search_px,
                                  mask_sigma_px=cfg.mask_edge_sigma_px, smooth_px=cfg.outline_smooth_px,
                                  origin_px=(x0, y0), image_shape=k.shape)
@@ -113,15 +115,14 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         if refined.refined:
             out.outline_shift_px, out.edge_support = refined.mean_shift_px, refined.edge_support
             # The apple's own pixels: inside the refined outline (a wide mask's rim is background).
+            # Its points lie on the boundary, not on pixel centres: no edge widening.
             return (refined.points_px.astype(np.float32), labels, refined.to_mask(apple.shape, origin_px=(x0, y0)),
-                    True)
+                    (0.0, 0.0))
         # An outline as precise as the colour edge stays as it is: its pixel centres, as the
         # circle methods take them without refinement.
-        return (refined.points_px - 0.5 * refined.normals).astype(np.float32), labels, apple, False
+        return (refined.points_px - 0.5 * refined.normals).astype(np.float32), labels, apple, pixel_centres
 
-    outline, silhouette, region, on_boundary = outline_of(crop)
-    # Refined points lie on the boundary, not on pixel centres.
-    circle_edge_px, caliper_edge_px = (0.0, 0.0) if on_boundary else (cfg.circle_edge_px, cfg.caliper_edge_px)
+    outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
 
     # Points: eroded mask (flying pixels sit on the edge) when enough survive, then a depth gate.
     u, v, z = mask_pixels(region, depth_c)
@@ -188,9 +189,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         if leak.any():
             kept = without_leak(crop, leak)
             if kept.sum() >= LEAK_MIN_KEPT * n_px:
-                outline, silhouette, region, on_boundary = outline_of(kept)
-                circle_edge_px, caliper_edge_px = ((0.0, 0.0) if on_boundary
-                                                   else (cfg.circle_edge_px, cfg.caliper_edge_px))
+                # The sphere keeps its fit: its consensus already left the neighbour out.
+                outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(kept)
                 fill = float(kept.sum()) / max(math.pi * enclosing_circle_px(kept)[2] ** 2, 1.0)
                 out.mask_fill = fill
                 notes.append(f"{100 * leak.sum() / n_px:.0f} % of the mask lies off the apple's sphere "
@@ -229,8 +229,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
                              if sphere is not None and sphere.ok else math.nan)
                     sil, sil_name, decided = _nearer_the_sphere(cal, pc, sphere, judge)
                     notes.append(f"caliper {100 * gain:.0f} % narrower than circle_pc, more than an apple's shape "
-                            f"allows: {sil_name} kept "
-                            f"({'nearer the sphere' if decided else 'the sphere cannot tell them apart'})")
+                                 f"allows: {sil_name} kept "
+                                 f"({'nearer the sphere' if decided else 'the sphere cannot tell them apart'})")
     support = out.edge_support if np.isfinite(out.edge_support) else 0.0
     sil_sigma = (silhouette_sigma(sil, fill=fill, n_eff=n_eff, cfg=cfg, focal_px=k.fx, edge_support=support)
                  if np.isfinite(sil.radius_m) else math.nan)
