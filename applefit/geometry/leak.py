@@ -28,7 +28,7 @@ def beyond_sphere(mask: NDArray[np.bool_], depth_m: NDArray[np.float64], intrins
 
     ``mask`` and ``depth_m`` (metres, NaN invalid) are crops whose top-left pixel is ``origin_px``
     in the image of ``intrinsics``. A pixel counts when its 3D point is farther than
-    ``radius_m + threshold_m`` from the center; the pixels that count are opened (3x3) and only
+    ``radius_m + threshold_m`` from the center; the pixels that count are opened (5x5 disc) and only
     connected regions of at least ``min_share`` of the mask and ``min_pixels`` are returned, so
     depth noise and the flying pixels along the apple's own rim never are. Pixels without depth
     are never returned.

@@ -13,6 +13,7 @@ import numpy as np
 
 from applefit.geometry.circle import CircleEstimate
 from applefit.geometry.config import GeometryConfig
+from applefit.geometry.outline import EDGE_SIGMA_PX
 from applefit.geometry.sphere import SphereFit
 
 #: Share of its enclosing circle that a whole apple's silhouette fills; less means parts are hidden.
@@ -21,7 +22,8 @@ FULL_FILL = 0.85
 OUTLINE_CORRELATION_POINTS = 10.0
 
 
-def outline_sigma_px(mask_sigma_px: float, *, edge_support: float = 0.0, edge_sigma_px: float = 0.5) -> float:
+def outline_sigma_px(mask_sigma_px: float, *, edge_support: float = 0.0,
+                     edge_sigma_px: float = EDGE_SIGMA_PX) -> float:
     """1-sigma error of a refined outline point, pixels, averaged over the outline.
 
     Where the colour edge supports a point, the refinement combines the mask (``mask_sigma_px``)
