@@ -30,6 +30,7 @@ from applefit.geometry.circle import (
 )
 from applefit.geometry.cloud import backproject, depth_gate, depth_to_metres, erode, mask_pixels, statistical_outliers
 from applefit.geometry.config import GeometryConfig
+from applefit.geometry.grabcut import grabcut_mask
 from applefit.geometry.leak import beyond_sphere, without_leak
 from applefit.geometry.outline import EDGE_SIGMA_PX, refine_outline
 from applefit.geometry.sphere import SphereFit, expected_radius_sigma, fit_sphere
@@ -101,6 +102,10 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     out.circle_center, out.circle_radius = thesis.center, thesis.radius_m
 
     rgb_c = None if rgb is None else rgb[y0:y1, x0:x1]
+    if rgb_c is not None and cfg.grabcut_band_px > 0 and cfg.mask_edge_sigma_px > EDGE_SIGMA_PX:
+        # A detector's outline is off by a pixel or two: cut it anew on the colour image first (the
+        # thesis circle above keeps the detector's mask, as the thesis measures it).
+        crop = grabcut_mask(crop, rgb_c, band_px=cfg.grabcut_band_px)
 
     def outline_of(apple: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, tuple[float, float]]:
         """Outline points (image px), silhouette labels, the apple's own pixels, (circle, caliper) edge px."""

@@ -35,6 +35,7 @@ from applefit.geometry.bounds import radius_crb_m
 from applefit.geometry.circle import CircleEstimate, caliper_circle, perspective_circle, thesis_circle
 from applefit.geometry.cloud import backproject, depth_to_metres, save_ply, statistical_outliers
 from applefit.geometry.config import GeometryConfig
+from applefit.geometry.grabcut import grabcut_mask
 from applefit.geometry.leak import beyond_sphere
 from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
 from applefit.geometry.plane import PlaneModel
@@ -56,6 +57,7 @@ __all__ = [
     "caliper_circle",
     "depth_to_metres",
     "fit_sphere",
+    "grabcut_mask",
     "lift_to_sphere",
     "perspective_circle",
     "radius_crb_m",

@@ -60,6 +60,10 @@ class GeometryConfig:
     # this far along each outline normal.
     refine_outline: bool = True
     refine_search_px: float = 4.0
+    # Before the refinement, re-segment an approximate (detector's) mask by GrabCut on the colour
+    # image within this many pixels of its outline (applefit.geometry.grabcut; 0 = off, the
+    # default: README "Outline refiners compared" says where it helps and where it does not).
+    grabcut_band_px: int = 0
     # An approximate (detector's) mask's outline is smoothed along it over this many points
     # (about a pixel apart; odd): its bumps are the prototype grid's, and they widen the
     # extremes the sizing reads (geometry.outline.smooth_outline; 0 = off).
@@ -122,6 +126,8 @@ class GeometryConfig:
         if not 0 <= self.caliper_min_gain <= self.caliper_max_gain:
             raise ConfigError(f"geometry caliper gains need 0 <= caliper_min_gain <= caliper_max_gain, "
                               f"got {self.caliper_min_gain}, {self.caliper_max_gain}")
+        if self.grabcut_band_px < 0:
+            raise ConfigError(f"geometry grabcut_band_px must be >= 0 (0 = off), got {self.grabcut_band_px}")
         if self.outline_smooth_px != 0 and (self.outline_smooth_px < 5 or self.outline_smooth_px % 2 != 1):
             raise ConfigError(f"geometry outline_smooth_px must be 0 (off) or an odd number >= 5, "
                               f"got {self.outline_smooth_px}")

@@ -11,7 +11,7 @@ import pytest
 
 from applefit import CameraIntrinsics, InputError, estimate_apples
 from applefit.camera import D435_640x480 as K
-from applefit.errors import AppleFitError
+from applefit.errors import AppleFitError, ConfigError
 from applefit.synth.analytic import add_depth_noise, point_visible, sphere_depth, sphere_keypoints
 
 
@@ -396,3 +396,20 @@ def test_an_apple_half_hidden_by_a_nearer_leaf_is_sized_by_its_own_silhouette(le
         # Less than half the silhouette left: the enclosing circle alone is the patch's, not the apple's.
         (patch,) = estimate_apples(depth, K, [visible], rgb=rgb, occlusion_aware=False)
         assert 2000 * abs(patch.circle_pc_radius - radius) > 2.5
+
+
+def test_grabcut_option_cuts_a_detectors_wide_mask_back_onto_the_apple() -> None:
+    """An 80 mm apple at 0.6 m whose detector mask is 3 px too wide: GrabCut then the refinement size it."""
+    from applefit.synth.analytic import sphere_photo
+
+    center, radius = np.array([0.031, -0.017, 0.6]), 0.04
+    rgb, depth, visible, _ = sphere_photo(K, center, radius)
+    wide = cv2.dilate(visible.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
+    (cut,) = estimate_apples(depth, K, [wide], rgb=rgb, mask_edge_sigma_px=3.0, grabcut_band_px=3)
+    assert 2000 * abs(cut.radius - radius) <= 1.5, cut.method_reason
+    assert 2000 * abs(cut.circle_pc_radius - radius) <= 1.5
+    # The mask itself is wrong: read as it is, the perspective-correct circle is too wide.
+    (raw,) = estimate_apples(depth, K, [wide], rgb=rgb, mask_edge_sigma_px=3.0, refine_outline=False)
+    assert 2000 * (raw.circle_pc_radius - radius) > 4.0
+    with pytest.raises(ConfigError, match="grabcut_band_px"):
+        estimate_apples(depth, K, [wide], rgb=rgb, grabcut_band_px=-1)
