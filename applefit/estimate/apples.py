@@ -102,7 +102,10 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     out.circle_center, out.circle_radius = thesis.center, thesis.radius_m
 
     rgb_c = None if rgb is None else rgb[y0:y1, x0:x1]
-    if rgb_c is not None and cfg.grabcut_band_px > 0 and cfg.mask_edge_sigma_px > EDGE_SIGMA_PX:
+    # A detector's mask (less precise than a colour edge), not an exact one: only such a mask is
+    # re-cut or cut free of a neighbour.
+    approximate = cfg.mask_edge_sigma_px > EDGE_SIGMA_PX
+    if rgb_c is not None and cfg.grabcut_band_px > 0 and approximate:
         # A detector's outline is off by a pixel or two: cut it anew on the colour image first (the
         # thesis circle above keeps the detector's mask, as the thesis measures it).
         crop = grabcut_mask(crop, rgb_c, band_px=cfg.grabcut_band_px)
@@ -184,8 +187,7 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         out.sphere_status = sphere.status
 
     notes: list[str] = []
-    if (cfg.leak_cut and sphere is not None and sphere.status == SphereStatus.OK
-            and cfg.mask_edge_sigma_px > EDGE_SIGMA_PX):
+    if cfg.leak_cut and approximate and sphere is not None and sphere.status == SphereStatus.OK:
         # A detector's mask drawn over a neighbour too: outline only the part on this apple's sphere
         # (the fit's consensus). Beyond a share of the radius or the depth noise, whichever is larger.
         threshold = max(LEAK_RADIUS_SHARE * sphere.radius, LEAK_NOISE_SIGMA * noise.sigma_z_m(z_med))
