@@ -45,6 +45,9 @@ def grabcut_mask(mask: NDArray[np.bool_], rgb: NDArray[np.uint8], *, band_px: in
     if not (labels == cv2.GC_BGD).any() or not ((labels == cv2.GC_PR_FGD) | (labels == cv2.GC_PR_BGD)).any():
         return mask
     image = np.ascontiguousarray(rgb[y0:y1, x0:x1])
+    # GrabCut starts its colour models by k-means from OpenCV's random generator (one per thread),
+    # whose state earlier calls have moved: seeded, the same mask and image give the same cut.
+    cv2.setRNGSeed(0)
     try:
         # The rectangle is unused when the labels initialise the cut.
         cv2.grabCut(image, labels, (0, 0, 0, 0), np.zeros((1, 65)), np.zeros((1, 65)), iterations,

@@ -44,6 +44,17 @@ def test_grabcut_recovers_the_outline_of_a_dilated_or_eroded_mask(change: str, p
     assert abs(int(cut.sum()) - int(visible.sum())) < 0.04 * visible.sum()
 
 
+def test_grabcut_cuts_the_same_mask_the_same_way_every_time() -> None:
+    """Its colour models start from a random generator: the same input must still give the same cut."""
+    rgb, _, visible, _ = sphere_photo(K, CENTER, RADIUS)
+    # Sensor-like noise, so the k-means start of the colour models matters.
+    noisy = np.clip(rgb + np.random.default_rng(1).normal(0.0, 25.0, rgb.shape), 0, 255).astype(np.uint8)
+    wide = cv2.dilate(visible.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
+    first = grabcut_mask(wide, noisy, band_px=3)
+    for _ in range(5):
+        assert np.array_equal(grabcut_mask(wide, noisy, band_px=3), first)
+
+
 def test_grabcut_leaves_a_mask_it_cannot_cut() -> None:
     rgb = np.full((40, 40, 3), 128, np.uint8)
     whole = np.ones((40, 40), bool)  # no surroundings in the window
