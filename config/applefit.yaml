@@ -31,7 +31,7 @@ geometry:
   mask_edge_sigma_px: 0.5      # 1-sigma error of the mask outline, pixels
   refine_outline: true         # move the outline onto the colour edge; label occlusion boundaries by depth
   refine_search_px: 4.0        # how far along each outline normal the refinement looks, pixels
-  grabcut_band_px: 0           # > 0: first re-segment a detector's mask by GrabCut within this many pixels of its outline (3 measured); 0 = off
+  grabcut_band_px: 0           # > 0: a detector's mask the refinement finds too wide is re-cut by GrabCut within this many pixels of its outline (3 measured); 0 = off
   outline_smooth_px: 13        # smooth a detector mask's outline over this many points (odd; its bumps are noise); 0 = off
   leak_cut: true               # outline a detector's mask without the part whose depth lies off the apple's sphere (a neighbour)
   circle_edge_px: 0.0          # widen the silhouette cone by this many pixels

@@ -105,10 +105,6 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     # A detector's mask (less precise than a colour edge), not an exact one: only such a mask is
     # re-cut or cut free of a neighbour.
     approximate = cfg.mask_edge_sigma_px > EDGE_SIGMA_PX
-    if rgb_c is not None and cfg.grabcut_band_px > 0 and approximate:
-        # A detector's outline is off by a pixel or two: cut it anew on the colour image first (the
-        # thesis circle above keeps the detector's mask, as the thesis measures it).
-        crop = grabcut_mask(crop, rgb_c, band_px=cfg.grabcut_band_px)
 
     def outline_of(apple: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, tuple[float, float]]:
         """Outline points (image px), silhouette labels, the apple's own pixels, (circle, caliper) edge px."""
@@ -131,6 +127,13 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         return (refined.points_px - 0.5 * refined.normals).astype(np.float32), labels, apple, pixel_centres
 
     outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
+    if rgb_c is not None and cfg.grabcut_band_px > 0 and approximate and out.outline_shift_px < 0.0:
+        # The colour edges say the detector's mask is too wide: cut it anew on the colour image and
+        # refine that (GrabCut shrinks a mask that is too narrow further, so such masks are left to
+        # the refinement alone; the thesis circle above keeps the detector's mask, as the thesis
+        # measures it).
+        crop = grabcut_mask(crop, rgb_c, band_px=cfg.grabcut_band_px)
+        outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
 
     # Points: eroded mask (flying pixels sit on the edge) when enough survive, then a depth gate.
     u, v, z = mask_pixels(region, depth_c)

@@ -60,9 +60,10 @@ class GeometryConfig:
     # this far along each outline normal.
     refine_outline: bool = True
     refine_search_px: float = 4.0
-    # Before the refinement, re-segment an approximate (detector's) mask by GrabCut on the colour
-    # image within this many pixels of its outline (applefit.geometry.grabcut; 0 = off, the
-    # default: README "Outline refiners compared" says where it helps and where it does not).
+    # When the refinement finds an approximate (detector's) mask too wide, re-segment it by GrabCut
+    # on the colour image within this many pixels of its outline and refine again
+    # (applefit.geometry.grabcut; 0 = off, the default: README "Outline refiners compared" says
+    # where it helps and what it costs).
     grabcut_band_px: int = 0
     # An approximate (detector's) mask's outline is smoothed along it over this many points
     # (about a pixel apart; odd): its bumps are the prototype grid's, and they widen the

@@ -399,7 +399,8 @@ def test_an_apple_half_hidden_by_a_nearer_leaf_is_sized_by_its_own_silhouette(le
 
 
 def test_grabcut_option_cuts_a_detectors_wide_mask_back_onto_the_apple() -> None:
-    """An 80 mm apple at 0.6 m whose detector mask is 3 px too wide: GrabCut then the refinement size it."""
+    """An 80 mm apple at 0.6 m whose detector mask is 3 px too wide: the refinement finds it too wide,
+    GrabCut re-cuts it and the refinement of the cut sizes it."""
     from applefit.synth.analytic import sphere_photo
 
     center, radius = np.array([0.031, -0.017, 0.6]), 0.04
@@ -413,3 +414,19 @@ def test_grabcut_option_cuts_a_detectors_wide_mask_back_onto_the_apple() -> None
     assert 2000 * (raw.circle_pc_radius - radius) > 4.0
     with pytest.raises(ConfigError, match="grabcut_band_px"):
         estimate_apples(depth, K, [wide], rgb=rgb, grabcut_band_px=-1)
+
+
+def test_grabcut_option_leaves_a_mask_that_is_too_narrow_to_the_refinement() -> None:
+    """A detector mask 2 px too narrow: the refinement moves it outwards, and GrabCut (which would
+    shrink such a mask further far away) is not run: the same estimate as without the option."""
+    from applefit.synth.analytic import sphere_photo
+
+    center, radius = np.array([0.031, -0.017, 0.6]), 0.04
+    rgb, depth, visible, _ = sphere_photo(K, center, radius)
+    narrow = cv2.erode(visible.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
+    (plain,) = estimate_apples(depth, K, [narrow], rgb=rgb, mask_edge_sigma_px=3.0)
+    (option,) = estimate_apples(depth, K, [narrow], rgb=rgb, mask_edge_sigma_px=3.0, grabcut_band_px=3)
+    assert plain.outline_shift_px > 0.5  # found too narrow
+    assert option.radius == plain.radius
+    assert option.outline_shift_px == plain.outline_shift_px
+    assert 2000 * abs(option.radius - radius) <= 1.5, option.method_reason
