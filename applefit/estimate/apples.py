@@ -129,9 +129,9 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
     if rgb_c is not None and cfg.grabcut_band_px > 0 and approximate and out.outline_shift_px < 0.0:
         # The colour edges say the detector's mask is too wide: cut it anew on the colour image and
-        # refine that (GrabCut shrinks a mask that is too narrow further, so such masks are left to
-        # the refinement alone; the thesis circle above keeps the detector's mask, as the thesis
-        # measures it).
+        # refine the cut. A mask found too narrow is left to the refinement, which grows it (GrabCut
+        # makes small far masks smaller still). The thesis circle above keeps the detector's mask,
+        # as the thesis measures it.
         crop = grabcut_mask(crop, rgb_c, band_px=cfg.grabcut_band_px)
         outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
 
