@@ -408,6 +408,9 @@ def test_grabcut_option_cuts_a_detectors_wide_mask_back_onto_the_apple() -> None
     wide = cv2.dilate(visible.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
     (cut,) = estimate_apples(depth, K, [wide], rgb=rgb, mask_edge_sigma_px=3.0, grabcut_band_px=3)
     assert 2000 * abs(cut.radius - radius) <= 1.5, cut.method_reason
+    (plain,) = estimate_apples(depth, K, [wide], rgb=rgb, mask_edge_sigma_px=3.0)
+    assert plain.outline_shift_px < -1.0  # the refinement finds the mask too wide ...
+    assert abs(cut.outline_shift_px) < 1.0  # ... and then refines GrabCut's cut, which is nearly right
     assert 2000 * abs(cut.circle_pc_radius - radius) <= 1.5
     # The mask itself is wrong: read as it is, the perspective-correct circle is too wide.
     (raw,) = estimate_apples(depth, K, [wide], rgb=rgb, mask_edge_sigma_px=3.0, refine_outline=False)
