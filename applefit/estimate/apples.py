@@ -132,8 +132,10 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         # refine the cut. A mask found too narrow is left to the refinement, which grows it (GrabCut
         # makes small far masks smaller still). The thesis circle above keeps the detector's mask,
         # as the thesis measures it.
-        crop = grabcut_mask(crop, rgb_c, band_px=cfg.grabcut_band_px)
-        outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
+        cut = grabcut_mask(crop, rgb_c, band_px=cfg.grabcut_band_px)
+        if cut is not crop:  # the same mask back (no cut possible): its refinement above stands
+            crop = cut
+            outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
 
     # Points: eroded mask (flying pixels sit on the edge) when enough survive, then a depth gate.
     u, v, z = mask_pixels(region, depth_c)
