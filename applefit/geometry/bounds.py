@@ -47,6 +47,7 @@ import numpy as np
 
 from applefit.camera import CameraIntrinsics, D435_640x480
 from applefit.errors import InputError
+from applefit.geometry import linalg
 from applefit.geometry.noise import D435_DEPTH_NOISE, DepthNoiseModel
 
 #: Depth-noise correlation length (pixels) of applefit.synth's D435 model: white noise filtered with a
@@ -117,7 +118,7 @@ def radius_crb_from_points(
     info = fisher_information(points_m, center_m, radius_m, sigma_z_m,
                               pixels_per_independent_sample=pixels_per_independent_sample)
     try:
-        cov = np.linalg.inv(info)
+        cov = linalg.inv(info)
     except np.linalg.LinAlgError:
         return math.inf
     var = cov[3, 3]
@@ -216,7 +217,7 @@ def radius_sigma_correlated_m(
     sig = np.broadcast_to(np.asarray(sigma_z_m, dtype=float), (len(jac),))
     w = 1.0 / sig**2
     try:
-        a_inv = np.linalg.inv((jac * w[:, None]).T @ jac)
+        a_inv = linalg.inv((jac * w[:, None]).T @ jac)
     except np.linalg.LinAlgError:
         return math.inf
     if correlation_length_px <= 0:

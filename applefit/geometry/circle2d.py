@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from applefit.geometry import linalg
+
 FloatArray = NDArray[np.float64]
 
 
@@ -22,10 +24,9 @@ def circle_from_3_points(samples: FloatArray) -> tuple[FloatArray, NDArray[np.bo
     a, b, c = samples[:, 0], samples[:, 1], samples[:, 2]
     ab, ac = b - a, c - a
     det = 2.0 * (ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
-    scale = np.einsum("ij,ij->i", ab, ab) * np.einsum("ij,ij->i", ac, ac)
-    valid = np.abs(det) > 1e-9 * np.sqrt(np.maximum(scale, 1e-300))
-    d = np.where(valid, det, 1.0)
     b2, c2 = np.einsum("ij,ij->i", ab, ab), np.einsum("ij,ij->i", ac, ac)
+    valid = np.abs(det) > 1e-9 * np.sqrt(np.maximum(b2 * c2, 1e-300))
+    d = np.where(valid, det, 1.0)
     ux = (ac[:, 1] * b2 - ab[:, 1] * c2) / d
     uy = (ab[:, 0] * c2 - ac[:, 0] * b2) / d
     center = a + np.column_stack([ux, uy])
@@ -50,7 +51,7 @@ def fit_circle_cov(points: FloatArray, *, iterations: int = 3) -> tuple[FloatArr
     # Kasa: |q|^2 = 2 c.q + (r^2 - |c|^2), linear in (c, r^2 - |c|^2); normal equations (3 x 3).
     a = np.column_stack([2.0 * q, np.ones(len(q))])
     try:
-        sol = np.linalg.solve(a.T @ a, a.T @ np.einsum("ij,ij->i", q, q))
+        sol = linalg.solve(a.T @ a, a.T @ np.einsum("ij,ij->i", q, q))
     except np.linalg.LinAlgError:
         return None
     center = sol[:2]
@@ -67,7 +68,7 @@ def fit_circle_cov(points: FloatArray, *, iterations: int = 3) -> tuple[FloatArr
         if step_index == iterations:
             break  # the Jacobian at the solution, for the covariance
         try:
-            step = np.linalg.solve(jtj, -(jac.T @ (dist - params[2])))
+            step = linalg.solve(jtj, -(jac.T @ (dist - params[2])))
         except np.linalg.LinAlgError:
             break
         params = params + step
@@ -76,7 +77,7 @@ def fit_circle_cov(points: FloatArray, *, iterations: int = 3) -> tuple[FloatArr
     if not np.all(np.isfinite(params)) or params[2] <= 0:
         return None
     try:
-        cov: FloatArray = np.linalg.inv(jtj).astype(np.float64)
+        cov: FloatArray = linalg.inv(jtj)
     except np.linalg.LinAlgError:
         cov = np.full((3, 3), np.inf)
     return np.array([params[0] + mean[0], params[1] + mean[1], params[2]], dtype=np.float64), cov

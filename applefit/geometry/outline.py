@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from applefit.geometry import linalg
 from applefit.geometry.circle2d import CircleModel
 from applefit.geometry.ransac import ransac
 
@@ -145,24 +146,36 @@ def _sample(image: NDArray[np.float32], points: FloatArray, normals: FloatArray,
     return np.asarray(sampled, dtype=np.float32)
 
 
-def _fisher_projection(lab: NDArray[np.float32], inner: NDArray[np.bool_],
+def _moments(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Mean (3,) and covariance (3, 3) of (N, 3) samples."""
+    n = len(x)
+    mean: FloatArray = np.ones(n) @ x / n  # a matrix product: numpy's strided sum over axis 0 is slower
+    d = x - mean
+    cov: FloatArray = d.T @ d / n
+    return mean, cov
+
+
+def _fisher_projection(rgb: NDArray[np.uint8], inner: NDArray[np.bool_],
                        outer: NDArray[np.bool_]) -> tuple[NDArray[np.float32], float] | None:
     """Colour image projected on the Fisher discriminant of apple (1) vs surroundings (0), and d'.
 
     None when either side has too few pixels.
     """
-    a, b = lab[inner].astype(np.float64), lab[outer].astype(np.float64)
+    flat = rgb.reshape(-1, 3)
+    a = flat[np.flatnonzero(inner)].astype(np.float64) / 255.0
+    b = flat[np.flatnonzero(outer)].astype(np.float64) / 255.0
     if len(a) < 8 or len(b) < 8:
         return None
-    mu_a, mu_b = a.mean(axis=0), b.mean(axis=0)
-    within = (a - mu_a).T @ (a - mu_a) / len(a) + (b - mu_b).T @ (b - mu_b) / len(b)
-    w = np.linalg.solve(within + 1e-6 * np.trace(within) * np.eye(3) + 1e-9 * np.eye(3), mu_a - mu_b)
+    (mu_a, cov_a), (mu_b, cov_b) = _moments(a), _moments(b)
+    within = cov_a + cov_b
+    w = linalg.solve(within + (1e-6 * float(np.trace(within)) + 1e-9) * np.eye(3), mu_a - mu_b)
     pa, pb = float(mu_a @ w), float(mu_b @ w)
     if pa - pb <= 1e-12:
         return None
     spread = math.sqrt(max(float(w @ within @ w) / 2.0, 1e-18))
-    scale = (w / (pa - pb)).astype(np.float32)
-    proj: NDArray[np.float32] = (lab @ scale - np.float32(pb / (pa - pb))).astype(np.float32)
+    # (rgb / 255) . w, rescaled so that the apple's mean maps to 1 and the surroundings' to 0.
+    affine = np.append(w / (255.0 * (pa - pb)), -pb / (pa - pb)).astype(np.float32)[None, :]
+    proj = np.asarray(cv2.transform(rgb.astype(np.float32), affine), dtype=np.float32)
     return proj, (pa - pb) / spread
 
 
@@ -219,38 +232,40 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
 def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uint8], *, search_px: float,
                       step_px: float, min_separation: float, min_step: float, smooth_points: int,
                       weight: float) -> None:
-    m8 = mask.astype(np.uint8)
     reach = int(math.ceil(search_px))
-    inner = cv2.erode(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1, 2 * reach + 1))) > 0
-    if inner.sum() < 8:
-        inner = cv2.erode(m8, np.ones((3, 3), np.uint8)) > 0
-    ring_in = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 3, 2 * reach + 3))) > 0
-    ring_out = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 11, 2 * reach + 11))) > 0
-    outer = ring_out & ~ring_in
-    lab = rgb.astype(np.float32) / np.float32(255.0)
-    fisher = _fisher_projection(lab, inner, outer)
+    # Distances to the other side (L2, 5x5 mask): thresholds give discs of any radius for the price
+    # of two transforms, where dilating by a large disc costs its area.
+    m8 = mask.astype(np.uint8)
+    depth_in = cv2.distanceTransform(m8, cv2.DIST_L2, 5)
+    inner = depth_in > reach
+    if np.count_nonzero(inner) < 8:
+        inner = depth_in > 1.5  # no background among the 8 neighbours
+    gap = cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5)
+    # The surroundings' colour: a ring beyond the search, so the mask's error does not mix the two.
+    outer = (gap > reach + 1) & (gap <= reach + 5)
+    fisher = _fisher_projection(rgb, inner, outer)
     if fisher is None or fisher[1] < min_separation:
         return
     proj = fisher[0]
     offsets = np.arange(-search_px - 2.0, search_px + 2.0 + 1e-9, step_px)
     prof = _sample(proj, out.points_px, out.normals, offsets).astype(np.float64)  # (K, S): ~1 inside, ~0 outside
     # The edge: the steepest descent of the profile (the midpoint of a blurred step), within the search.
-    grad = -np.gradient(prof, step_px, axis=1)
-    window = np.abs(offsets) <= search_px
-    g = np.where(window[None, :], grad, -np.inf)
-    j = np.argmax(g, axis=1)
+    window = np.flatnonzero(np.abs(offsets) <= search_px)  # never the first or last sample
+    lo, hi = int(window[0]), int(window[-1])
+    grad = np.zeros_like(prof)
+    grad[:, 1:-1] = (prof[:, :-2] - prof[:, 2:]) / (2.0 * step_px)  # central differences, descending
+    j = lo + np.argmax(grad[:, lo:hi + 1], axis=1)
     k = np.arange(len(prof))
-    j = np.clip(j, 1, len(offsets) - 2)
     # Parabola through the peak and its neighbours: sub-sample position of the steepest point.
     g0, g1, g2 = grad[k, j - 1], grad[k, j], grad[k, j + 1]
     denom = g0 - 2.0 * g1 + g2
     safe = np.abs(denom) > 1e-12
     frac = np.zeros(len(prof))
     frac[safe] = 0.5 * (g0[safe] - g2[safe]) / denom[safe]
-    edge = offsets[j] + np.clip(frac, -0.5, 0.5) * step_px
+    edge = offsets[j] + np.minimum(np.maximum(frac, -0.5), 0.5) * step_px
     # A clear step: apple-like inside, surroundings-like outside, by min_step of the contrast.
     two = int(round(2.0 / step_px))
-    ji, jo = np.clip(j - two, 0, len(offsets) - 1), np.clip(j + two, 0, len(offsets) - 1)
+    ji, jo = np.maximum(j - two, 0), np.minimum(j + two, len(offsets) - 1)
     step = prof[k, ji] - prof[k, jo]
     inside_apple = prof[k, ji] > 0.5
     outside_other = prof[k, jo] < 0.5
@@ -278,12 +293,14 @@ def smooth_outline(points_px: FloatArray, blob: NDArray[np.int64], *, window: in
     beyond the window, where an occluder cuts it. A curve of fewer than two windows is left as
     it is; an even ``window`` counts as the next odd one.
     """
+    from scipy.ndimage import correlate1d  # imported here: see _savgol_weights
+
     w = _savgol_weights(2 * (window // 2) + 1)
     out = points_px.copy()
     for j in np.unique(blob):  # over the mask's blobs: one or a few
         sel = blob == j
         if int(sel.sum()) >= 2 * window:
-            out[sel] = _closed_windows(points_px[sel], window) @ w
+            out[sel] = correlate1d(points_px[sel], w, axis=0, mode="wrap")
     return out
 
 
@@ -298,20 +315,14 @@ def _savgol_weights(window: int) -> FloatArray:
 
 
 def _smooth_closed(values: FloatArray, *, window: int) -> FloatArray:
-    """Running median then running mean over ``window`` neighbours of a closed curve's samples."""
+    """Running median then running mean over ``window`` neighbours (the next odd number) of a closed curve's samples."""
     if window < 2 or len(values) < 2 * window:
         return values
-    med = np.median(_closed_windows(values, window), axis=-1)
-    smooth: FloatArray = _closed_windows(med, window).mean(axis=-1)
+    from scipy.ndimage import median_filter, uniform_filter1d  # imported here: see _savgol_weights
+
+    size = 2 * (window // 2) + 1
+    smooth: FloatArray = uniform_filter1d(median_filter(values, size=size, mode="wrap"), size, mode="wrap")
     return smooth
-
-
-def _closed_windows(values: FloatArray, window: int) -> FloatArray:
-    """Each sample's ``window // 2`` neighbours either side along a closed curve: (K, ..., 2 * (window // 2) + 1)."""
-    half = window // 2
-    ring = np.concatenate([values[-half:], values, values[:half]]) if half else values
-    windows: FloatArray = np.lib.stride_tricks.sliding_window_view(ring, 2 * half + 1, axis=0)
-    return windows
 
 
 def _label_by_circle(out: Outline, *, inside_share: float, min_points: int = 8) -> None:
@@ -341,8 +352,8 @@ def _label_by_depth(out: Outline, depth_m: FloatArray, *, margin_m: float) -> No
     """Occlusion boundary where the scene just beyond the outline is nearer than the apple just inside."""
     d = np.nan_to_num(depth_m.astype(np.float32), nan=0.0)  # 0 = no depth
     # Nearest-pixel samples: interpolating across a depth edge would invent surfaces in between.
-    inside = _sample(d, out.points_px, out.normals, np.array([-4.0, -3.0, -2.0]), nearest=True)
-    beyond = _sample(d, out.points_px, out.normals, np.array([2.0, 3.0, 4.0, 5.0]), nearest=True)
+    sampled = _sample(d, out.points_px, out.normals, np.array([-4.0, -3.0, -2.0, 2.0, 3.0, 4.0, 5.0]), nearest=True)
+    inside, beyond = sampled[:, :3], sampled[:, 3:]
     # The apple just inside: its farthest valid sample (the surface recedes towards the limb).
     z_in = inside.max(axis=1)
     # The nearest thing just beyond (0 = no depth, which is never an occluder).

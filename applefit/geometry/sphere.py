@@ -15,6 +15,7 @@ from typing import TypeAlias
 
 import numpy as np
 
+from applefit.geometry import linalg
 from applefit.geometry.ransac import ransac
 from applefit.results.status import SphereStatus
 
@@ -102,7 +103,7 @@ def _lm(fun: _ResidualFunction, x0: np.ndarray, *, iterations: int) -> tuple[np.
         step: np.ndarray | None = None
         for _ in range(8):
             try:
-                trial = np.linalg.solve(jtj + lam * diag, -g)
+                trial = linalg.solve(jtj + lam * diag, -g)
             except np.linalg.LinAlgError:
                 break
             if float(np.abs(trial).max()) < 1e-6:  # converged: nothing left worth evaluating
@@ -122,7 +123,7 @@ def _lm(fun: _ResidualFunction, x0: np.ndarray, *, iterations: int) -> tuple[np.
         if done:
             break
     try:
-        inv = np.linalg.inv(jac.T @ jac)
+        inv = linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         inv = None
     return x, inv, res
@@ -224,7 +225,7 @@ def expected_radius_sigma(points: np.ndarray, params: np.ndarray, *, noise_sigma
     local = np.concatenate([params[:3] - origin, params[3:4]])
     _, jac = _Residuals(pts - origin, "ray", cam).function(None, None)(local)
     try:
-        inv = np.linalg.inv(jac.T @ jac)
+        inv = linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         return math.nan
     return float(math.sqrt(max(inv[3, 3], 0.0) * covariance_inflation) * noise_sigma_m)
