@@ -25,15 +25,25 @@ status table but left out of the error tables (their circle is truncated by cons
 A check line names the bins where the recommended MAE is worse than the thesis circle's on
 the same masks. ``--json`` writes every table's numbers; ``--csv`` every apple in the
 results-CSV schema with gt_* filled (one file per perturbation, the name suffixed).
+
+The outline work's cost is timed on the same frames and masks: each frame's estimate with the
+defaults and without the outline work (``geometry: {refine_outline: false, leak_cut: false,
+grabcut_band_px: 0}``, the geometry as it was before the refinement existed), alternately,
+the fastest of ``--cost-repeats`` each (a shared machine's other processes inflate single
+timings). Pin the process to one core (``taskset -c 1``, ``OMP_NUM_THREADS=1``) to measure
+it as the target is stated.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
+import functools
 import json
+import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -76,6 +86,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "masks; detect.mask_edge_sigma_px, the detector's, for model and perturbed masks)")
     parser.add_argument("--min-visible", type=float, default=0.5,
                         help="visible fraction for the distance table (default 0.5, the target's population)")
+    parser.add_argument("--cost-repeats", type=int, default=3,
+                        help="time each frame's estimate with and without the outline work this many times each, "
+                             "alternately, and keep the fastest (default 3; 0: do not time the outline work)")
 
 
 @dataclasses.dataclass(slots=True)
@@ -88,6 +101,26 @@ class SourceRun:
     detect_ms: list[float] = dataclasses.field(default_factory=list)
     #: Detections paired with no true apple (model only).
     unmatched: int = 0
+    #: Per frame: the fastest estimate with the outline work, the fastest without it (s), and its apples.
+    outline_cost: list[tuple[float, float, int]] = dataclasses.field(default_factory=list)
+
+
+def without_outline_work(cfg: GeometryConfig) -> GeometryConfig:
+    """``cfg`` without the outline work (refinement and its labels and smoothing, GrabCut, the cut of
+    masks drawn over a neighbour): the geometry as it was before, the outline cost's baseline."""
+    return dataclasses.replace(cfg, refine_outline=False, leak_cut=False, grabcut_band_px=0)
+
+
+def fastest_pair(with_work: Callable[[], object], without_work: Callable[[], object], *,
+                 repeats: int) -> tuple[float, float]:
+    """The fastest of ``repeats`` calls of each (seconds), called alternately so that both see the same machine."""
+    best = [math.inf, math.inf]
+    for _ in range(repeats):
+        for i, fn in enumerate((with_work, without_work)):
+            t0 = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best[0], best[1]
 
 
 def _frames(args: argparse.Namespace) -> Iterator[tuple[int, Frame]]:
@@ -179,6 +212,7 @@ def collect(args: argparse.Namespace) -> tuple[list[SourceRun], list[int]]:
         if args.mask_edge_sigma_px is not None:
             pipeline.geometry = dataclasses.replace(pipeline.geometry,
                                                     mask_edge_sigma_px=float(args.mask_edge_sigma_px))
+    off = without_outline_work(cfg)
     runs = {label: SourceRun(label) for label in labels}
     seeds: list[int] = []
     n_true = 0
@@ -191,7 +225,7 @@ def collect(args: argparse.Namespace) -> tuple[list[SourceRun], list[int]]:
             seeds.append(seed)
             n_true += len(frame.apples)
             if pipeline is not None:
-                samples = _measure_model(pipeline, frame, seed, runs["model"])
+                samples = _measure_model(pipeline, frame, seed, runs["model"], cost_repeats=args.cost_repeats)
                 csv.write("model", frame, index, samples)
                 continue
             for label in labels:
@@ -201,6 +235,13 @@ def collect(args: argparse.Namespace) -> tuple[list[SourceRun], list[int]]:
                 est = estimate_apples(frame.depth, frame.intrinsics, masks, frame.keypoints, frame.depth_scale,
                                       rgb=frame.rgb, config=cfg)
                 dt = (time.perf_counter() - t0) / len(est)
+                if args.cost_repeats > 0:
+                    measure = functools.partial(estimate_apples, frame.depth, frame.intrinsics, masks,
+                                                frame.keypoints, frame.depth_scale, rgb=frame.rgb)
+                    with_s, without_s = fastest_pair(functools.partial(measure, config=cfg),
+                                                     functools.partial(measure, config=off),
+                                                     repeats=args.cost_repeats)
+                    runs[label].outline_cost.append((with_s, without_s, len(est)))
                 ious = [float(x) for x in paired_mask_ious(frame.masks, masks)]
                 # One estimate per mask, one mask per true apple.
                 samples = [Sample(gt=gt, est=e, seed=seed, time_s=dt, iou=iou)
@@ -219,19 +260,28 @@ def _paired(masks: np.ndarray, pairs: list[int | None], shape: tuple[int, int]) 
     return out
 
 
-def _measure_model(pipeline: Pipeline, frame: Frame, seed: int, run: SourceRun) -> list[Sample]:
+def _measure_model(pipeline: Pipeline, frame: Frame, seed: int, run: SourceRun, *,
+                   cost_repeats: int) -> list[Sample]:
     """Detect and measure one frame with the models; one sample per true apple (est None if missed)."""
     from applefit.pipeline import RGBDFrame, match_truth
 
     rgbd = RGBDFrame(rgb=frame.rgb, depth=frame.depth, intrinsics=frame.intrinsics, depth_scale=frame.depth_scale)
     # Pipeline.measure is detect then estimate; called in halves to time the detection apart.
     t0 = time.perf_counter()
-    found = pipeline.detect(rgbd)
+    detected = pipeline.detect(rgbd)
     t1 = time.perf_counter()
-    found = pipeline.estimate(rgbd, found)
+    found = pipeline.estimate(rgbd, detected)
     t2 = time.perf_counter()
     run.detect_ms.append(1e3 * (t1 - t0))
     dt = (t2 - t1) / max(len(found), 1)
+    if cost_repeats > 0 and len(found):
+        # The same pipeline (shared networks) with the geometry as it was before the outline work;
+        # each on its own copy of the detections, as estimate fills in the apples of what it is given.
+        plain = copy.copy(pipeline)
+        plain.geometry = without_outline_work(pipeline.geometry)
+        with_s, without_s = fastest_pair(lambda: pipeline.estimate(rgbd, copy.copy(detected)),
+                                         lambda: plain.estimate(rgbd, copy.copy(detected)), repeats=cost_repeats)
+        run.outline_cost.append((with_s, without_s, len(found)))
     pairs: list[int | None] = match_truth(frame.masks, found.masks, min_iou=MATCH_MIN_IOU)
     run.unmatched += len(found) - sum(j is not None for j in pairs)
     ious = [float(x) for x in paired_mask_ious(frame.masks, _paired(found.masks, pairs, frame.intrinsics.shape))]
@@ -261,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
           f"({_describe(args, labels)}), {wall:.0f} s")
     print("# diameter error, mm (estimate - caliper truth); distance = true center depth Z")
     reports = {r.label: report(r.samples, min_visible=args.min_visible, detect_ms=r.detect_ms,
+                               outline_cost=r.outline_cost,
                                unmatched=r.unmatched if args.masks == "model" else None) for r in runs}
     for label, rep in reports.items():
         if args.masks == "perturbed":

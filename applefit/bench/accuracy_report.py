@@ -180,11 +180,12 @@ def _worse_than_circle(tables: dict[str, dict[str, Any]]) -> list[dict[str, Any]
 
 
 def report(samples: Sequence[Sample], *, min_visible: float, detect_ms: Sequence[float] = (),
-           unmatched: int | None = None) -> dict[str, Any]:
+           outline_cost: Sequence[tuple[float, float, int]] = (), unmatched: int | None = None) -> dict[str, Any]:
     """Every table's numbers for one mask source (JSON-ready; NaN where a bin is empty).
 
-    ``unmatched`` (detections paired with no true apple) given: the source is the detection
-    models, and a detection table is added.
+    ``outline_cost``: per frame the fastest estimate with and without the outline work (s) and
+    its apples (``applefit.bench.accuracy``). ``unmatched`` (detections paired with no true
+    apple) given: the source is the detection models, and a detection table is added.
     """
     groups = _groups(samples, min_visible)
     tables = {name: {label: _bin(rows) for label, rows in groups[name]} for name in ERROR_TABLES}
@@ -214,12 +215,24 @@ def report(samples: Sequence[Sample], *, min_visible: float, detect_ms: Sequence
     }
     if det.size:
         out["time_ms"]["detect_per_frame"] = {"median": _pct(det, 50), "p95": _pct(det, 95)}
+    n_cost = sum(n for _, _, n in outline_cost)
+    if n_cost:
+        with_ms = 1e3 * sum(t for t, _, _ in outline_cost) / n_cost
+        without_ms = 1e3 * sum(t for _, t, _ in outline_cost) / n_cost
+        out["time_ms"]["outline_work_per_apple"] = {"with": with_ms, "without": without_ms,
+                                                    "cost": with_ms - without_ms, "apples": n_cost}
     if unmatched is not None:
         out["detection"] = _detection(samples, min_visible, unmatched)
     return out
 
 
 # ---- text ----------------------------------------------------------------------------------
+
+def _outline_cost_line(c: dict[str, Any]) -> str:
+    return (f"## outline work (refinement, occlusion labels, smoothing, the cut of masks drawn over a neighbour): "
+            f"{c['cost']:+.2f} ms per apple ({c['with']:.2f} ms with it, {c['without']:.2f} without; the fastest "
+            f"of --cost-repeats per frame, {c['apples']} apples; target <= 2 ms on one core)")
+
 
 def _full_table(cells: dict[str, Any], *, iou: bool = False) -> str:
     head = ["bin", "n"] + (["IoU"] if iou else [])
@@ -307,6 +320,8 @@ def _print_tail(rep: dict[str, Any]) -> None:
         d = rep["time_ms"]["detect_per_frame"]
         print(f"## detection time per frame (both models, matching, duplicates): median {d['median']:.1f} ms, "
               f"p95 {d['p95']:.1f} ms")
+    if "outline_work_per_apple" in rep["time_ms"]:
+        print(_outline_cost_line(rep["time_ms"]["outline_work_per_apple"]))
     print(_check_line(rep))
 
 

@@ -116,3 +116,28 @@ def test_model_masks_are_paired_with_the_truth(tmp_path, cache, capsys):
     assert run["n_measured"] <= run["n_true"]
     assert run["time_ms"]["detect_per_frame"]["median"] > 0
     assert not math.isnan(run["time_ms"]["estimate_per_apple"]["median"])
+    cost = run["time_ms"]["outline_work_per_apple"]
+    # Every measured detection was timed both ways (unmatched detections too: they are measured).
+    assert cost["apples"] >= run["n_measured"]
+    assert cost["with"] > 0
+    assert cost["without"] > 0
+    assert cost["cost"] == pytest.approx(cost["with"] - cost["without"])
+    assert "## outline work" in out
+    # Timing the outline work measures copies: the apples measured are the same without it.
+    untimed = _bench(tmp_path, cache, "--masks", "model", "--cost-repeats", "0")["runs"]["model"]
+    assert untimed["tables"] == run["tables"]
+    assert "outline_work_per_apple" not in untimed["time_ms"]
+
+
+def test_the_outline_cost_is_timed_on_every_apple_unless_switched_off(tmp_path, cache, capsys):
+    doc = _bench(tmp_path, cache, "--masks", "perturbed", "--perturb", "dilate2", "--cost-repeats", "1")
+    run = doc["runs"]["dilate2"]
+    cost = run["time_ms"]["outline_work_per_apple"]
+    # One estimate per true apple's mask, each timed with and without the outline work.
+    assert cost["apples"] == run["n_true"] == doc["true_apples"]
+    assert cost["with"] > 0
+    assert cost["without"] > 0
+    assert "## outline work" in capsys.readouterr().out
+    off = _bench(tmp_path, cache, "--masks", "gt", "--cost-repeats", "0")
+    assert "outline_work_per_apple" not in off["runs"]["gt"]["time_ms"]
+    assert "## outline work" not in capsys.readouterr().out
