@@ -275,12 +275,11 @@ def _measure_model(pipeline: Pipeline, frame: Frame, seed: int, run: SourceRun, 
     run.detect_ms.append(1e3 * (t1 - t0))
     dt = (t2 - t1) / max(len(found), 1)
     if cost_repeats > 0 and len(found):
-        # The same pipeline (shared networks) with the geometry as it was before the outline work;
-        # each on its own copy of the detections, as estimate fills in the apples of what it is given.
+        # The same pipeline (shared networks) with the geometry as it was before the outline work.
         plain = copy.copy(pipeline)
         plain.geometry = without_outline_work(pipeline.geometry)
-        with_s, without_s = fastest_pair(lambda: pipeline.estimate(rgbd, copy.copy(detected)),
-                                         lambda: plain.estimate(rgbd, copy.copy(detected)), repeats=cost_repeats)
+        with_s, without_s = fastest_pair(lambda: pipeline.estimate(rgbd, detected),
+                                         lambda: plain.estimate(rgbd, detected), repeats=cost_repeats)
         run.outline_cost.append((with_s, without_s, len(found)))
     pairs: list[int | None] = match_truth(frame.masks, found.masks, min_iou=MATCH_MIN_IOU)
     run.unmatched += len(found) - sum(j is not None for j in pairs)

@@ -79,6 +79,8 @@ class Measure(Protocol):
     ``detect(frame, min_score=...)`` also returns detections scoring from ``min_score`` up to
     ``score_threshold`` (a tracker uses them to extend its tracks); ``score_threshold`` is the
     score from which a detection counts by itself (0 where every detection does).
+    ``estimate(frame, found)`` returns ``found`` with its apples measured, as a new
+    Measurement (``found`` itself is left as it is).
     """
 
     @property
@@ -92,13 +94,13 @@ class Measure(Protocol):
 
 
 def _estimate(frame: FrameLike, found: Measurement, config: GeometryConfig, *, channels: str = "rgb") -> Measurement:
+    apples: list[AppleEstimate] = []
     if len(found.masks):
         rgb = frame.rgb if channels == "rgb" else frame.rgb[..., ::-1]
-        found.apples = estimate_apples(frame.depth, frame.intrinsics, found.masks, keypoints=found.keypoints,
-                                       depth_scale=frame.depth_scale, rgb=rgb, config=config)
-    else:
-        found.apples = []
-    return found
+        apples = estimate_apples(frame.depth, frame.intrinsics, found.masks, keypoints=found.keypoints,
+                                 depth_scale=frame.depth_scale, rgb=rgb, config=config)
+    # A new Measurement: the detections given stay as they were (they may be measured again).
+    return dataclasses.replace(found, apples=apples)
 
 
 class Pipeline:

@@ -44,6 +44,22 @@ def test_process_and_measure_are_one_chain(pipeline: Pipeline, held_out_frames: 
     assert np.array_equal([x.radius for x in a.apples], [y.radius for y in b.apples], equal_nan=True)
 
 
+def test_estimate_leaves_the_detections_it_is_given_as_they_were(pipeline: Pipeline,
+                                                                   held_out_frames: list[Frame]) -> None:
+    f = held_out_frames[0]
+    frame = RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics)
+    found = pipeline.detect(frame)
+    first = pipeline.estimate(frame, found)
+    assert found.apples == []
+    assert len(first.apples) == len(found) >= 1
+    # Measured again (another geometry, a benchmark), the first result stands.
+    radii = [a.radius for a in first.apples]
+    again = pipeline.estimate(frame, found)
+    assert again is not first
+    assert [a.radius for a in first.apples] == radii
+    assert np.array_equal([a.radius for a in again.apples], radii, equal_nan=True)
+
+
 def test_empty_scene_gives_no_apples(pipeline: Pipeline) -> None:
     sky = np.zeros((480, 640, 3), np.uint8)
     sky[:] = (200, 215, 230)
