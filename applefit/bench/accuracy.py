@@ -197,6 +197,8 @@ def collect(args: argparse.Namespace) -> tuple[list[SourceRun], list[int]]:
     from applefit.synth.perturb import perturb_masks
 
     labels = _labels(args)
+    if args.cost_repeats < 0:
+        raise InputError(f"--cost-repeats must be >= 0 (0: do not time the outline work), got {args.cost_repeats}")
     cfg = load_section(GeometryConfig, "geometry", args.config)
     if args.mask_edge_sigma_px is not None:
         cfg = dataclasses.replace(cfg, mask_edge_sigma_px=float(args.mask_edge_sigma_px))

@@ -138,6 +138,8 @@ def test_the_outline_cost_is_timed_on_every_apple_unless_switched_off(tmp_path, 
     assert cost["with"] > 0
     assert cost["without"] > 0
     assert "## outline work" in capsys.readouterr().out
+    assert main(["bench", "accuracy", "--apples", "1", "--cost-repeats", "-1"]) == 1
+    assert "--cost-repeats must be >= 0" in capsys.readouterr().err
     off = _bench(tmp_path, cache, "--masks", "gt", "--cost-repeats", "0")
     assert "outline_work_per_apple" not in off["runs"]["gt"]["time_ms"]
     assert "## outline work" not in capsys.readouterr().out
