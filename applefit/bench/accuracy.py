@@ -215,6 +215,10 @@ def collect(args: argparse.Namespace) -> tuple[list[SourceRun], list[int]]:
             pipeline.geometry = dataclasses.replace(pipeline.geometry,
                                                     mask_edge_sigma_px=float(args.mask_edge_sigma_px))
     off = without_outline_work(cfg)
+    plain = None  # the models' pipeline without the outline work (the same networks), to time it
+    if pipeline is not None and args.cost_repeats > 0:
+        plain = copy.copy(pipeline)
+        plain.geometry = without_outline_work(pipeline.geometry)
     runs = {label: SourceRun(label) for label in labels}
     seeds: list[int] = []
     n_true = 0
@@ -227,7 +231,8 @@ def collect(args: argparse.Namespace) -> tuple[list[SourceRun], list[int]]:
             seeds.append(seed)
             n_true += len(frame.apples)
             if pipeline is not None:
-                samples = _measure_model(pipeline, frame, seed, runs["model"], cost_repeats=args.cost_repeats)
+                samples = _measure_model(pipeline, frame, seed, runs["model"], plain=plain,
+                                         cost_repeats=args.cost_repeats)
                 csv.write("model", frame, index, samples)
                 continue
             for label in labels:
@@ -262,9 +267,12 @@ def _paired(masks: np.ndarray, pairs: list[int | None], shape: tuple[int, int]) 
     return out
 
 
-def _measure_model(pipeline: Pipeline, frame: Frame, seed: int, run: SourceRun, *,
+def _measure_model(pipeline: Pipeline, frame: Frame, seed: int, run: SourceRun, *, plain: Pipeline | None,
                    cost_repeats: int) -> list[Sample]:
-    """Detect and measure one frame with the models; one sample per true apple (est None if missed)."""
+    """Detect and measure one frame with the models; one sample per true apple (est None if missed).
+
+    ``plain`` (the pipeline without the outline work) given: the outline work is timed too.
+    """
     from applefit.pipeline import RGBDFrame, match_truth
 
     rgbd = RGBDFrame(rgb=frame.rgb, depth=frame.depth, intrinsics=frame.intrinsics, depth_scale=frame.depth_scale)
@@ -276,10 +284,7 @@ def _measure_model(pipeline: Pipeline, frame: Frame, seed: int, run: SourceRun, 
     t2 = time.perf_counter()
     run.detect_ms.append(1e3 * (t1 - t0))
     dt = (t2 - t1) / max(len(found), 1)
-    if cost_repeats > 0 and len(found):
-        # The same pipeline (shared networks) with the geometry as it was before the outline work.
-        plain = copy.copy(pipeline)
-        plain.geometry = without_outline_work(pipeline.geometry)
+    if plain is not None and len(found):
         with_s, without_s = fastest_pair(lambda: pipeline.estimate(rgbd, detected),
                                          lambda: plain.estimate(rgbd, detected), repeats=cost_repeats)
         run.outline_cost.append((with_s, without_s, len(found)))
