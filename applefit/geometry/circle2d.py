@@ -19,19 +19,29 @@ from applefit.geometry import linalg
 FloatArray = NDArray[np.float64]
 
 
+def as_complex(points: FloatArray) -> NDArray[np.complex128]:
+    """(..., 2) points as complex numbers u + iv (...,): one array operation where x and y would need two."""
+    z: NDArray[np.complex128] = np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
+    return z
+
+
 def circle_from_3_points(samples: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Circles through each triple: (H, 3, 2) -> params (H, 3) and valid (H,) (not collinear)."""
-    a, b, c = samples[:, 0], samples[:, 1], samples[:, 2]
-    ab, ac = b - a, c - a
-    det = 2.0 * (ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
-    b2, c2 = np.einsum("ij,ij->i", ab, ab), np.einsum("ij,ij->i", ac, ac)
-    valid = np.abs(det) > 1e-9 * np.sqrt(np.maximum(b2 * c2, 1e-300))
-    d = np.where(valid, det, 1.0)
-    ux = (ac[:, 1] * b2 - ab[:, 1] * c2) / d
-    uy = (ab[:, 0] * c2 - ac[:, 0] * b2) / d
-    center = a + np.column_stack([ux, uy])
-    r = np.hypot(ux, uy)
-    return np.column_stack([center, r]), valid
+    z = as_complex(samples)
+    a = z[:, 0]
+    ab, ac = z[:, 1] - a, z[:, 2] - a
+    # In complex numbers, with w = ac / ab: centre - a = ab (w - |w|^2) / (w - conj(w)); the
+    # three are collinear when w is real.
+    with np.errstate(divide="ignore", invalid="ignore"):  # a repeated point: w infinite or NaN, not valid
+        w = ac / ab
+        im = w.imag
+        valid = np.abs(im) > 1e-9 * np.abs(w)
+        offset = ab * (w - (w.real * w.real + im * im)) / (2j * np.where(valid, im, 1.0))
+    params = np.empty((len(z), 3))
+    params[:, 0] = a.real + offset.real
+    params[:, 1] = a.imag + offset.imag
+    params[:, 2] = np.abs(offset)
+    return params, valid
 
 
 def fit_circle(points: FloatArray, *, iterations: int = 3) -> FloatArray | None:
@@ -96,9 +106,8 @@ class CircleModel:
         return params, valid & (params[:, 2] >= self.radius_min) & (params[:, 2] <= self.radius_max)
 
     def residuals_batch(self, params: FloatArray, data: FloatArray) -> FloatArray:
-        d2 = (np.einsum("ij,ij->i", data, data)[None, :] - 2.0 * (params[:, :2] @ data.T)
-              + np.einsum("ij,ij->i", params[:, :2], params[:, :2])[:, None])
-        dist: FloatArray = np.abs(np.sqrt(np.maximum(d2, 0.0)) - params[:, 2:3])
+        dist: FloatArray = np.abs(np.abs(as_complex(data)[None, :] - as_complex(params[:, :2])[:, None])
+                                  - params[:, 2:3])
         return dist
 
     def estimate(self, data: FloatArray) -> FloatArray | None:
@@ -108,5 +117,5 @@ class CircleModel:
         return params
 
     def residuals(self, params: FloatArray, data: FloatArray) -> FloatArray:
-        dist: FloatArray = np.abs(np.linalg.norm(data - params[:2], axis=1) - params[2])
+        dist: FloatArray = np.abs(np.abs(as_complex(data) - complex(params[0], params[1])) - params[2])
         return dist

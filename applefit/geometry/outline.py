@@ -19,6 +19,7 @@ All positions are continuous pixel coordinates (u, v) with pixel centres at inte
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -27,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from applefit.geometry import linalg
-from applefit.geometry.circle2d import CircleModel
+from applefit.geometry.circle2d import CircleModel, as_complex
 from applefit.geometry.ransac import ransac
 
 #: 1-sigma of an outline point placed on a clear colour edge, pixels: a mask at least this
@@ -65,7 +66,8 @@ class Outline:
 
     points_px: FloatArray = field(default_factory=_empty2)
     normals: FloatArray = field(default_factory=_empty2)
-    #: Which blob of the mask each point bounds (its closed curves, in order along each).
+    #: Which blob of the mask each point bounds (its closed curves, in order along each; each
+    #: blob's points follow one another, in blob order).
     blob: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     shift_px: FloatArray = field(default_factory=_empty1)
     supported: BoolArray = field(default_factory=_empty_bool)
@@ -102,7 +104,7 @@ class Outline:
             return out.astype(bool)
         frac = 16.0  # cv2.fillPoly's 4 fractional bits
         local = (self.points_px - np.asarray(origin_px, float)) * frac
-        polys = [np.round(local[self.blob == j]).astype(np.int32) for j in np.unique(self.blob)]
+        polys = [np.round(local[run]).astype(np.int32) for run in blob_runs(self.blob)]
         cv2.fillPoly(out, polys, 1, lineType=cv2.LINE_8, shift=4)
         return out.astype(bool)
 
@@ -123,17 +125,20 @@ def mask_boundary(mask: NDArray[np.bool_], *, smooth_px: float = 1.5,
     areas = np.array([cv2.contourArea(c) + len(c) for c in contours])
     keep = [c for c, a in zip(contours, areas, strict=True) if a >= min_blob_share * areas.max()]
     contour = np.concatenate([c.reshape(-1, 2) for c in keep]).astype(np.float64)
-    blob = np.concatenate([np.full(len(c), j) for j, c in enumerate(keep)])
+    blob = np.repeat(np.arange(len(keep)), [len(c) for c in keep])
     blurred = cv2.GaussianBlur(m8.astype(np.float32), (0, 0), smooth_px, borderType=cv2.BORDER_CONSTANT)
     gu = cv2.Sobel(blurred, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_CONSTANT)
     gv = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_CONSTANT)
-    iu, iv = contour[:, 0].astype(int), contour[:, 1].astype(int)
-    g = -np.column_stack([gu[iv, iu], gv[iv, iu]]).astype(np.float64)
-    norm = np.linalg.norm(g, axis=1)
+    at = contour[:, 1].astype(np.intp) * m8.shape[1] + contour[:, 0].astype(np.intp)
+    g = np.empty((len(at), 2))
+    g[:, 0], g[:, 1] = gu.take(at), gv.take(at)
+    g *= -1.0
+    norm = np.abs(as_complex(g))
     ok = norm > 1e-6
-    normals = np.zeros_like(g)
-    normals[ok] = g[ok] / norm[ok, None]
-    return contour[ok] + 0.5 * normals[ok], normals[ok], blob[ok]
+    if not ok.all():  # a one-pixel-wide spur: the blurred mask has no slope there
+        contour, g, norm, blob = contour[ok], g[ok], norm[ok], blob[ok]
+    normals = g / norm[:, None]
+    return contour + 0.5 * normals, normals, blob
 
 
 def _sample(image: NDArray[np.float32], points: FloatArray, normals: FloatArray, offsets: FloatArray, *,
@@ -146,13 +151,14 @@ def _sample(image: NDArray[np.float32], points: FloatArray, normals: FloatArray,
     return np.asarray(sampled, dtype=np.float32)
 
 
-def _moments(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Mean (3,) and covariance (3, 3) of (N, 3) samples."""
-    n = len(x)
-    mean: FloatArray = np.ones(n) @ x / n  # a matrix product: numpy's strided sum over axis 0 is slower
-    d = x - mean
-    cov: FloatArray = d.T @ d / n
-    return mean, cov
+def _moments(samples: NDArray[np.uint8]) -> tuple[FloatArray, FloatArray]:
+    """Mean (3,) and covariance (3, 3) of (N, 3) colour samples, in units of full scale (0-1)."""
+    # Channels as rows, and OpenCV's centred product: several times faster than numpy's on (N, 3).
+    x = np.ascontiguousarray(samples.T, dtype=np.float64)
+    n = x.shape[1]
+    mean: FloatArray = x.sum(axis=1) / n
+    cov = np.asarray(cv2.mulTransposed(x, False, delta=mean[:, None], scale=1.0 / n), dtype=np.float64)
+    return mean / 255.0, cov / (255.0 * 255.0)
 
 
 def _fisher_projection(rgb: NDArray[np.uint8], inner: NDArray[np.bool_],
@@ -162,13 +168,15 @@ def _fisher_projection(rgb: NDArray[np.uint8], inner: NDArray[np.bool_],
     None when either side has too few pixels.
     """
     flat = rgb.reshape(-1, 3)
-    a = flat[np.flatnonzero(inner)].astype(np.float64) / 255.0
-    b = flat[np.flatnonzero(outer)].astype(np.float64) / 255.0
+    # take() along rows: several times faster than indexing rows with an index array.
+    a, b = flat.take(np.flatnonzero(inner), axis=0), flat.take(np.flatnonzero(outer), axis=0)
     if len(a) < 8 or len(b) < 8:
         return None
     (mu_a, cov_a), (mu_b, cov_b) = _moments(a), _moments(b)
     within = cov_a + cov_b
-    w = linalg.solve(within + (1e-6 * float(np.trace(within)) + 1e-9) * np.eye(3), mu_a - mu_b)
+    regularised = within.copy()
+    regularised.flat[::4] += 1e-6 * (within[0, 0] + within[1, 1] + within[2, 2]) + 1e-9  # the diagonal
+    w = linalg.solve(regularised, mu_a - mu_b)
     pa, pb = float(mu_a @ w), float(mu_b @ w)
     if pa - pb <= 1e-12:
         return None
@@ -272,11 +280,11 @@ def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uin
     supported = (step >= min_step) & inside_apple & outside_other
     # Where the image shows no edge, a point takes the typical shift of those where it does (a
     # mask's error is largely common to its whole outline: coarse prototypes, a wide decoder).
-    fallback = float(np.median(edge[supported])) if supported.mean() >= 0.3 else 0.0
+    fallback = _median(edge[supported]) if supported.mean() >= 0.3 else 0.0
     # The outline is smooth at the scale of a few pixels while each point's edge is noisy, and the
     # sizing reads extremes of the outline, which noise would push outwards: smooth along it.
     raw = np.where(supported, edge, fallback)
-    shifts = [_smooth_closed(raw[out.blob == j], window=smooth_points) for j in np.unique(out.blob)]
+    shifts = [_smooth_closed(raw[run], window=smooth_points) for run in blob_runs(out.blob)]
     out.shift_px = weight * np.concatenate(shifts)
     out.supported = supported
     out.points_px = out.points_px + out.shift_px[:, None] * out.normals
@@ -297,11 +305,25 @@ def smooth_outline(points_px: FloatArray, blob: NDArray[np.int64], *, window: in
 
     w = _savgol_weights(2 * (window // 2) + 1)
     out = points_px.copy()
-    for j in np.unique(blob):  # over the mask's blobs: one or a few
-        sel = blob == j
-        if int(sel.sum()) >= 2 * window:
-            out[sel] = correlate1d(points_px[sel], w, axis=0, mode="wrap")
+    for run in blob_runs(blob):  # over the mask's blobs: one or a few
+        if run.stop - run.start >= 2 * window:
+            out[run] = correlate1d(points_px[run], w, axis=0, mode="wrap")
     return out
+
+
+def blob_runs(blob: NDArray[np.int64]) -> list[slice]:
+    """The slice of each blob's points in an outline's ``blob`` index (each blob's points follow one another)."""
+    starts = [0, *(np.flatnonzero(blob[1:] != blob[:-1]) + 1).tolist(), len(blob)] if len(blob) else [0]
+    return [slice(a, b) for a, b in itertools.pairwise(starts)]
+
+
+def _median(x: FloatArray) -> float:
+    """``np.median`` of a non-empty 1-D array, the same value for one partial sort (np.median's checks cost more)."""
+    half = len(x) // 2
+    if len(x) % 2:
+        return float(np.partition(x, half)[half])
+    part = np.partition(x, (half - 1, half))
+    return 0.5 * float(part[half - 1] + part[half])
 
 
 @functools.lru_cache(maxsize=8)
@@ -343,14 +365,14 @@ def _label_by_circle(out: Outline, *, inside_share: float, min_points: int = 8) 
     if found.params is None:
         return
     center, radius = found.params[:2], float(found.params[2])
-    radial = np.linalg.norm(out.points_px - center, axis=1) - radius
+    radial = np.abs(as_complex(out.points_px) - complex(center[0], center[1])) - radius
     out.silhouette &= radial >= -max(1.5, inside_share * radius)
     out.circle_px = found.params
 
 
 def _label_by_depth(out: Outline, depth_m: FloatArray, *, margin_m: float) -> None:
     """Occlusion boundary where the scene just beyond the outline is nearer than the apple just inside."""
-    d = np.nan_to_num(depth_m.astype(np.float32), nan=0.0)  # 0 = no depth
+    d = np.asarray(cv2.patchNaNs(depth_m.astype(np.float32), 0.0), dtype=np.float32)  # 0 = no depth
     # Nearest-pixel samples: interpolating across a depth edge would invent surfaces in between.
     sampled = _sample(d, out.points_px, out.normals, np.array([-4.0, -3.0, -2.0, 2.0, 3.0, 4.0, 5.0]), nearest=True)
     inside, beyond = sampled[:, :3], sampled[:, 3:]

@@ -82,9 +82,8 @@ def ransac(data: np.ndarray, model: BatchModel, *, residual_threshold: float, ma
     n = len(data)
     m = int(model.min_samples)
     rng = np.random.default_rng(rng)
-    none = RansacResult(params=None, inliers=np.zeros(n, dtype=bool), n_trials=0, cost=math.inf)
     if n < m:
-        return none
+        return RansacResult(params=None, inliers=np.zeros(n, dtype=bool), n_trials=0, cost=math.inf)
     t = float(residual_threshold)
     score = data if score_points is None or n <= score_points else data[rng.integers(0, n, score_points)]
     best_cost = math.inf
@@ -99,12 +98,13 @@ def ransac(data: np.ndarray, model: BatchModel, *, residual_threshold: float, ma
         if not valid.any():
             continue
         params = params[valid]
-        cost = _msac_cost(model.residuals_batch(params, score), t)
+        residuals = model.residuals_batch(params, score)
+        cost = _msac_cost(residuals, t)
         j = int(np.argmin(cost))
         if cost[j] < best_cost:
             best_cost = float(cost[j])
             best_params = params[j]
-            ratio = float((model.residuals(best_params, score) < t).mean())
+            ratio = float((residuals[j] < t).mean())
             needed = required_trials(ratio, m, stop_probability)
     if best_params is None:
         return RansacResult(params=None, inliers=np.zeros(n, dtype=bool), n_trials=trials, cost=math.inf)

@@ -8,9 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
+import applefit.geometry.outline as outline_module
 from applefit.camera import D435_640x480 as K
 from applefit.geometry.circle2d import CircleModel, circle_from_3_points, fit_circle
-from applefit.geometry.outline import mask_boundary, refine_outline, smooth_outline
+from applefit.geometry.outline import blob_runs, mask_boundary, refine_outline, smooth_outline
 from applefit.geometry.ransac import ransac
 from applefit.synth.analytic import sphere_photo
 
@@ -163,3 +164,29 @@ def test_circle_model_finds_the_arc_among_occlusion_points() -> None:
     params, valid = circle_from_3_points(np.array([[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]]))
     assert not valid[0]  # collinear: no circle
     assert params.shape == (1, 3)
+
+
+def test_three_point_circles_are_exact_and_repeated_points_give_none() -> None:
+    rng = np.random.default_rng(5)
+    centre, radius = np.array([31.5, -12.25]), 17.0
+    angles = rng.uniform(0.0, 2.0 * math.pi, (50, 3))
+    triples = centre + radius * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+    params, valid = circle_from_3_points(triples)
+    assert valid.all()
+    np.testing.assert_allclose(params, np.tile([31.5, -12.25, 17.0], (50, 1)), atol=1e-9)
+    repeated = np.array([[[1.0, 2.0], [1.0, 2.0], [5.0, 0.0]], [[1.0, 2.0], [5.0, 0.0], [1.0, 2.0]]])
+    assert not circle_from_3_points(repeated)[1].any()
+    # Residuals: the distance from the circle, for one model and for a batch alike.
+    model = CircleModel()
+    points = np.array([[31.5, -12.25], [48.5, -12.25], [31.5, 10.0]])
+    np.testing.assert_allclose(model.residuals(params[0], points), [17.0, 0.0, 5.25], atol=1e-9)
+    np.testing.assert_allclose(model.residuals_batch(params[:2], points), [[17.0, 0.0, 5.25]] * 2, atol=1e-9)
+
+
+def test_blob_runs_and_the_median_helper() -> None:
+    assert blob_runs(np.array([0, 0, 0, 1, 1, 2], dtype=np.int64)) == [slice(0, 3), slice(3, 5), slice(5, 6)]
+    assert blob_runs(np.zeros(0, dtype=np.int64)) == []
+    rng = np.random.default_rng(2)
+    for n in (1, 2, 7, 150):
+        x = rng.normal(size=n)
+        assert outline_module._median(x) == float(np.median(x))  # the same value, to the bit
