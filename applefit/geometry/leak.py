@@ -15,7 +15,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from applefit.camera import CameraIntrinsics
-from applefit.geometry.cloud import backproject
 
 _OPEN = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
 
@@ -34,23 +33,31 @@ def beyond_sphere(mask: NDArray[np.bool_], depth_m: NDArray[np.float64], intrins
     are never returned.
     """
     out = np.zeros(mask.shape, dtype=bool)
-    v, u = np.nonzero(mask)
-    z = depth_m[v, u]
+    at = np.flatnonzero(mask)
+    z = depth_m.ravel().take(at)
     ok = np.isfinite(z)
-    if not ok.any():
+    at, z = at[ok], z[ok]
+    # Opening only removes pixels: too few pixels off the sphere cannot make a region that counts.
+    min_region = max(min_share * float(len(ok)), float(min_pixels))
+    if len(z) < min_region:
         return out
-    v, u = v[ok], u[ok]
-    pts = backproject(u + float(origin_px[0]), v + float(origin_px[1]), z[ok], intrinsics)
-    off = np.linalg.norm(pts - np.asarray(center_m, dtype=float), axis=1) - float(radius_m) > threshold_m
-    if not off.any():
+    v, u = np.divmod(at, mask.shape[1])
+    k, c = intrinsics, np.asarray(center_m, dtype=float)
+    # Squared distance of each pixel's 3D point from the center (the back-projection, coordinate by coordinate).
+    dx = (u + (float(origin_px[0]) - k.cx)) * (z / k.fx) - c[0]
+    dy = (v + (float(origin_px[1]) - k.cy)) * (z / k.fy) - c[1]
+    dz = z - c[2]
+    reach = float(radius_m) + threshold_m
+    off = dx * dx + dy * dy + dz * dz > reach * reach
+    if np.count_nonzero(off) < min_region:
         return out
-    far = np.zeros(mask.shape, dtype=np.uint8)
-    far[v[off], u[off]] = 1
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(cv2.morphologyEx(far, cv2.MORPH_OPEN, _OPEN),
-                                                           connectivity=8)
+    far = np.zeros(mask.size, dtype=np.uint8)
+    far[at[off]] = 1
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        cv2.morphologyEx(far.reshape(mask.shape), cv2.MORPH_OPEN, _OPEN), connectivity=8)
     if n <= 1:
         return out
-    big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= max(min_share * float(mask.sum()), float(min_pixels))) + 1
+    big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_region) + 1
     return np.isin(labels, big) & mask
 
 
