@@ -9,8 +9,10 @@ contain occlusion boundaries.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -53,36 +55,41 @@ def fit_circle(points: FloatArray, *, iterations: int = 3) -> FloatArray | None:
 def fit_circle_cov(points: FloatArray, *, iterations: int = 3) -> tuple[FloatArray, FloatArray] | None:
     """:func:`fit_circle` and its unit covariance (J^T J)^-1 (3, 3): times the points' variance, the
     covariance of (u, v, r); it grows as the points cover less of the circle."""
-    p = np.asarray(points, float)
-    if len(p) < 3:
+    z = as_complex(points)
+    n = len(z)
+    if n < 3:
         return None
-    mean = p.mean(axis=0)
-    q = p - mean
+    mean = z.mean()
+    q = z - mean
     # Kasa: |q|^2 = 2 c.q + (r^2 - |c|^2), linear in (c, r^2 - |c|^2); normal equations (3 x 3).
-    a = np.column_stack([2.0 * q, np.ones(len(q))])
+    a = np.empty((n, 3))
+    a[:, 0], a[:, 1], a[:, 2] = 2.0 * q.real, 2.0 * q.imag, 1.0
+    sq = q.real * q.real + q.imag * q.imag
     try:
-        sol = linalg.solve(a.T @ a, a.T @ np.einsum("ij,ij->i", q, q))
+        sol = linalg.solve(_gram(a), sq @ a)
     except np.linalg.LinAlgError:
         return None
-    center = sol[:2]
-    r2 = sol[2] + center @ center
+    r2 = sol[2] + sol[0] * sol[0] + sol[1] * sol[1]
     if not np.isfinite(r2) or r2 <= 0:
         return None
-    params = np.array([center[0], center[1], np.sqrt(r2)])
+    params = np.array([sol[0], sol[1], math.sqrt(r2)])
     jtj = np.eye(3)
+    jac = np.empty((n, 3))
+    jac[:, 2] = -1.0
     for step_index in range(iterations + 1):
-        d = q - params[:2]
-        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-12)
-        jac = np.column_stack([-d / dist[:, None], -np.ones(len(q))])
-        jtj = jac.T @ jac
+        d = q - complex(params[0], params[1])
+        dist = np.maximum(np.abs(d), 1e-12)
+        unit = d / dist
+        jac[:, 0], jac[:, 1] = -unit.real, -unit.imag
+        jtj = _gram(jac)
         if step_index == iterations:
             break  # the Jacobian at the solution, for the covariance
         try:
-            step = linalg.solve(jtj, -(jac.T @ (dist - params[2])))
+            step = linalg.solve(jtj, -((dist - params[2]) @ jac))
         except np.linalg.LinAlgError:
             break
         params = params + step
-        if np.linalg.norm(step) < 1e-9 * max(params[2], 1.0):
+        if math.sqrt(float(step @ step)) < 1e-9 * max(params[2], 1.0):
             break
     if not np.all(np.isfinite(params)) or params[2] <= 0:
         return None
@@ -90,7 +97,13 @@ def fit_circle_cov(points: FloatArray, *, iterations: int = 3) -> tuple[FloatArr
         cov: FloatArray = linalg.inv(jtj)
     except np.linalg.LinAlgError:
         cov = np.full((3, 3), np.inf)
-    return np.array([params[0] + mean[0], params[1] + mean[1], params[2]], dtype=np.float64), cov
+    return np.array([params[0] + mean.real, params[1] + mean.imag, params[2]], dtype=np.float64), cov
+
+
+def _gram(a: FloatArray) -> FloatArray:
+    """A^T A of a tall (N, 3) matrix (OpenCV's product: several times faster than numpy's for small widths)."""
+    gram: FloatArray = np.asarray(cv2.mulTransposed(a, True), dtype=np.float64)
+    return gram
 
 
 @dataclass(slots=True)
