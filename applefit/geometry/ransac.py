@@ -85,7 +85,7 @@ def ransac(data: np.ndarray, model: BatchModel, *, residual_threshold: float, ma
     if n < m:
         return RansacResult(params=None, inliers=np.zeros(n, dtype=bool), n_trials=0, cost=math.inf)
     t = float(residual_threshold)
-    score = data if score_points is None or n <= score_points else data[rng.integers(0, n, score_points)]
+    score = data if score_points is None or n <= score_points else data.take(rng.integers(0, n, score_points), axis=0)
     best_cost = math.inf
     best_params: np.ndarray | None = None
     trials = 0
@@ -93,7 +93,7 @@ def ransac(data: np.ndarray, model: BatchModel, *, residual_threshold: float, ma
     while trials < min(needed, max_trials):
         b = int(min(batch_size, max_trials - trials))
         idx = rng.integers(0, n, size=(b, m))
-        params, valid = model.estimate_batch(data[idx])
+        params, valid = model.estimate_batch(data.take(idx, axis=0))  # take: faster than data[idx]
         trials += b
         if not valid.any():
             continue
@@ -104,7 +104,7 @@ def ransac(data: np.ndarray, model: BatchModel, *, residual_threshold: float, ma
         if cost[j] < best_cost:
             best_cost = float(cost[j])
             best_params = params[j]
-            ratio = float((residuals[j] < t).mean())
+            ratio = np.count_nonzero(residuals[j] < t) / len(score)
             needed = required_trials(ratio, m, stop_probability)
     if best_params is None:
         return RansacResult(params=None, inliers=np.zeros(n, dtype=bool), n_trials=trials, cost=math.inf)
