@@ -263,24 +263,23 @@ def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uin
     grad = np.zeros_like(prof)
     grad[:, 1:-1] = (prof[:, :-2] - prof[:, 2:]) / (2.0 * step_px)  # central differences, descending
     j = lo + np.argmax(grad[:, lo:hi + 1], axis=1)
-    k = np.arange(len(prof))
+    # Samples by flat index (take): several times faster than grad[rows, j] on (K, S).
+    at = np.arange(0, prof.size, prof.shape[1]) + j
+    flat_grad = grad.ravel()
     # Parabola through the peak and its neighbours: sub-sample position of the steepest point.
-    g0, g1, g2 = grad[k, j - 1], grad[k, j], grad[k, j + 1]
+    g0, g1, g2 = flat_grad.take(at - 1), flat_grad.take(at), flat_grad.take(at + 1)
     denom = g0 - 2.0 * g1 + g2
-    safe = np.abs(denom) > 1e-12
-    frac = np.zeros(len(prof))
-    frac[safe] = 0.5 * (g0[safe] - g2[safe]) / denom[safe]
+    frac = np.divide(0.5 * (g0 - g2), denom, out=np.zeros(len(prof)), where=np.abs(denom) > 1e-12)
     edge = offsets[j] + np.minimum(np.maximum(frac, -0.5), 0.5) * step_px
     # A clear step: apple-like inside, surroundings-like outside, by min_step of the contrast.
     two = int(round(2.0 / step_px))
-    ji, jo = np.maximum(j - two, 0), np.minimum(j + two, len(offsets) - 1)
-    step = prof[k, ji] - prof[k, jo]
-    inside_apple = prof[k, ji] > 0.5
-    outside_other = prof[k, jo] < 0.5
-    supported = (step >= min_step) & inside_apple & outside_other
+    flat_prof = prof.ravel()
+    inside = flat_prof.take(at - np.minimum(j, two))  # two steps inwards, or the first sample
+    outside = flat_prof.take(at + np.minimum(len(offsets) - 1 - j, two))
+    supported = (inside - outside >= min_step) & (inside > 0.5) & (outside < 0.5)
     # Where the image shows no edge, a point takes the typical shift of those where it does (a
     # mask's error is largely common to its whole outline: coarse prototypes, a wide decoder).
-    fallback = _median(edge[supported]) if supported.mean() >= 0.3 else 0.0
+    fallback = _median(edge[supported]) if np.count_nonzero(supported) / len(supported) >= 0.3 else 0.0
     # The outline is smooth at the scale of a few pixels while each point's edge is noisy, and the
     # sizing reads extremes of the outline, which noise would push outwards: smooth along it.
     raw = np.where(supported, edge, fallback)
