@@ -167,7 +167,7 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
     if len(outline_px) == 0 or len(points_m) == 0:
         return CircleEstimate()
     axis, alpha = tangent_cone(outline_px, intrinsics, start_px=start_px, edge_px=edge_px)
-    if (silhouette is not None and silhouette.mean() < min_silhouette_share
+    if (silhouette is not None and np.count_nonzero(silhouette) / len(silhouette) < min_silhouette_share
             and silhouette.sum() >= min_silhouette_points
             and _arc_coverage_deg(outline_px[silhouette], start_px) < full_arc_deg):
         # Part of the outline is an occluder's edge: the apple's circle is the one through its own

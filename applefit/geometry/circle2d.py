@@ -59,7 +59,7 @@ def fit_circle_cov(points: FloatArray, *, iterations: int = 3) -> tuple[FloatArr
     n = len(z)
     if n < 3:
         return None
-    mean = z.mean()
+    mean = z.sum() / n
     q = z - mean
     # Kasa: |q|^2 = 2 c.q + (r^2 - |c|^2), linear in (c, r^2 - |c|^2); normal equations (3 x 3).
     a = np.empty((n, 3))

@@ -82,17 +82,18 @@ class Outline:
     @property
     def edge_support(self) -> float:
         """Share of the outline where the colour image shows a clear edge (0 without colour)."""
-        return float(self.supported.mean()) if len(self) else 0.0
+        return np.count_nonzero(self.supported) / len(self) if len(self) else 0.0
 
     @property
     def silhouette_share(self) -> float:
         """Share of the outline that is the apple's own silhouette."""
-        return float(self.silhouette.mean()) if len(self) else 0.0
+        return np.count_nonzero(self.silhouette) / len(self) if len(self) else 0.0
 
     @property
     def mean_shift_px(self) -> float:
         """Mean signed shift of the supported points (positive: the mask was too small)."""
-        return float(self.shift_px[self.supported].mean()) if self.supported.any() else 0.0
+        n = np.count_nonzero(self.supported)
+        return float(self.shift_px[self.supported].sum()) / n if n else 0.0
 
     def silhouette_points(self) -> FloatArray:
         return self.points_px[self.silhouette]
@@ -312,7 +313,9 @@ def smooth_outline(points_px: FloatArray, blob: NDArray[np.int64], *, window: in
 
 def blob_runs(blob: NDArray[np.int64]) -> list[slice]:
     """The slice of each blob's points in an outline's ``blob`` index (each blob's points follow one another)."""
-    starts = [0, *(np.flatnonzero(blob[1:] != blob[:-1]) + 1).tolist(), len(blob)] if len(blob) else [0]
+    if len(blob) == 0 or blob[0] == blob[-1]:  # one blob (the common case), or none
+        return [slice(0, len(blob))] if len(blob) else []
+    starts = [0, *(np.flatnonzero(blob[1:] != blob[:-1]) + 1).tolist(), len(blob)]
     return [slice(a, b) for a, b in itertools.pairwise(starts)]
 
 
