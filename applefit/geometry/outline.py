@@ -374,7 +374,8 @@ def _label_by_circle(out: Outline, *, inside_share: float, min_points: int = 8) 
 
 def _label_by_depth(out: Outline, depth_m: FloatArray, *, margin_m: float) -> None:
     """Occlusion boundary where the scene just beyond the outline is nearer than the apple just inside."""
-    d = np.asarray(cv2.patchNaNs(depth_m.astype(np.float32), 0.0), dtype=np.float32)  # 0 = no depth
+    # A contiguous copy: OpenCV replaces the NaNs in place (a crop of a larger image is a strided view).
+    d = np.asarray(cv2.patchNaNs(np.array(depth_m, dtype=np.float32, order="C"), 0.0), dtype=np.float32)  # 0 = no depth
     # Nearest-pixel samples: interpolating across a depth edge would invent surfaces in between.
     sampled = _sample(d, out.points_px, out.normals, np.array([-4.0, -3.0, -2.0, 2.0, 3.0, 4.0, 5.0]), nearest=True)
     inside, beyond = sampled[:, :3], sampled[:, 3:]

@@ -190,3 +190,24 @@ def test_blob_runs_and_the_median_helper() -> None:
     for n in (1, 2, 7, 150):
         x = rng.normal(size=n)
         assert outline_module._median(x) == float(np.median(x))  # the same value, to the bit
+
+
+def test_colour_moments_match_numpys_mean_and_covariance() -> None:
+    samples = np.random.default_rng(4).integers(0, 256, (500, 3), dtype=np.uint8)
+    mean, cov = outline_module._moments(samples)
+    x = samples / 255.0
+    np.testing.assert_allclose(mean, x.mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(cov, np.cov(x, rowvar=False, bias=True), rtol=1e-10, atol=1e-15)
+
+
+def test_refinement_takes_images_in_any_memory_layout(photo) -> None:
+    # A frame read column-major (a Fortran-ordered array, as some readers return) refines the same.
+    rgb, depth, visible, _ = photo
+    mask = cv2.dilate(visible.astype(np.uint8), KERNEL, iterations=2) > 0
+    rows, cols, origin = _crop(mask)
+    kwargs = {"origin_px": origin, "mask_sigma_px": 3.0}
+    c_order = refine_outline(mask[rows, cols], rgb=rgb[rows, cols], depth_m=depth[rows, cols], **kwargs)
+    f_order = refine_outline(np.asfortranarray(mask[rows, cols]), rgb=np.asfortranarray(rgb[rows, cols]),
+                             depth_m=np.asfortranarray(depth[rows, cols]), **kwargs)
+    np.testing.assert_array_equal(f_order.points_px, c_order.points_px)
+    np.testing.assert_array_equal(f_order.silhouette, c_order.silhouette)
