@@ -205,9 +205,9 @@ def test_refinement_takes_images_in_any_memory_layout(photo) -> None:
     rgb, depth, visible, _ = photo
     mask = cv2.dilate(visible.astype(np.uint8), KERNEL, iterations=2) > 0
     rows, cols, origin = _crop(mask)
-    kwargs = {"origin_px": origin, "mask_sigma_px": 3.0}
-    c_order = refine_outline(mask[rows, cols], rgb=rgb[rows, cols], depth_m=depth[rows, cols], **kwargs)
+    c_order = refine_outline(mask[rows, cols], rgb=rgb[rows, cols], depth_m=depth[rows, cols], origin_px=origin,
+                             mask_sigma_px=3.0)
     f_order = refine_outline(np.asfortranarray(mask[rows, cols]), rgb=np.asfortranarray(rgb[rows, cols]),
-                             depth_m=np.asfortranarray(depth[rows, cols]), **kwargs)
+                             depth_m=np.asfortranarray(depth[rows, cols]), origin_px=origin, mask_sigma_px=3.0)
     np.testing.assert_array_equal(f_order.points_px, c_order.points_px)
     np.testing.assert_array_equal(f_order.silhouette, c_order.silhouette)
