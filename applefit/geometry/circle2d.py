@@ -101,7 +101,7 @@ def fit_circle_cov(points: FloatArray, *, iterations: int = 3) -> tuple[FloatArr
 
 
 def _gram(a: FloatArray) -> FloatArray:
-    """A^T A of a tall (N, 3) matrix (OpenCV's product: several times faster than numpy's for small widths)."""
+    """A^T A of a tall (N, 3) matrix (OpenCV's product: cheaper than numpy's for so few columns)."""
     gram: FloatArray = np.asarray(cv2.mulTransposed(a, True), dtype=np.float64)
     return gram
 

@@ -154,7 +154,7 @@ def _sample(image: NDArray[np.float32], points: FloatArray, normals: FloatArray,
 
 def _moments(samples: NDArray[np.uint8]) -> tuple[FloatArray, FloatArray]:
     """Mean (3,) and covariance (3, 3) of (N, 3) colour samples, in units of full scale (0-1)."""
-    # Channels as rows, and OpenCV's centred product: several times faster than numpy's on (N, 3).
+    # Channels as rows, and OpenCV's centred product: cheaper than numpy's products on (N, 3).
     x = np.ascontiguousarray(samples.T, dtype=np.float64)
     n = x.shape[1]
     mean: FloatArray = x.sum(axis=1) / n
@@ -169,7 +169,7 @@ def _fisher_projection(rgb: NDArray[np.uint8], inner: NDArray[np.bool_],
     None when either side has too few pixels.
     """
     flat = rgb.reshape(-1, 3)
-    # take() along rows: several times faster than indexing rows with an index array.
+    # take() along rows: numpy's cheaper way to gather rows than indexing with an index array.
     a, b = flat.take(np.flatnonzero(inner), axis=0), flat.take(np.flatnonzero(outer), axis=0)
     if len(a) < 8 or len(b) < 8:
         return None
@@ -264,7 +264,7 @@ def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uin
     grad = np.zeros_like(prof)
     grad[:, 1:-1] = (prof[:, :-2] - prof[:, 2:]) / (2.0 * step_px)  # central differences, descending
     j = lo + np.argmax(grad[:, lo:hi + 1], axis=1)
-    # Samples by flat index (take): several times faster than grad[rows, j] on (K, S).
+    # Samples by flat index (take): cheaper than indexing grad[rows, j].
     at = np.arange(0, prof.size, prof.shape[1]) + j
     flat_grad = grad.ravel()
     # Parabola through the peak and its neighbours: sub-sample position of the steepest point.
@@ -275,7 +275,7 @@ def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uin
     # A clear step: apple-like inside, surroundings-like outside, by min_step of the contrast.
     two = int(round(2.0 / step_px))
     flat_prof = prof.ravel()
-    inside = flat_prof.take(at - np.minimum(j, two))  # two steps inwards, or the first sample
+    inside = flat_prof.take(at - np.minimum(j, two))  # 2 px inwards, or the first sample
     outside = flat_prof.take(at + np.minimum(len(offsets) - 1 - j, two))
     supported = (inside - outside >= min_step) & (inside > 0.5) & (outside < 0.5)
     # Where the image shows no edge, a point takes the typical shift of those where it does (a
