@@ -219,8 +219,10 @@ def report(samples: Sequence[Sample], *, min_visible: float, detect_ms: Sequence
     if n_cost:
         with_ms = 1e3 * sum(t for t, _, _ in outline_cost) / n_cost
         without_ms = 1e3 * sum(t for _, t, _ in outline_cost) / n_cost
+        # The share of the rest of the estimate: a machine's speed moves both alike, so it compares across days.
         out["time_ms"]["outline_work_per_apple"] = {"with": with_ms, "without": without_ms,
-                                                    "cost": with_ms - without_ms, "apples": n_cost}
+                                                    "cost": with_ms - without_ms, "apples": n_cost,
+                                                    "share_of_rest": (with_ms - without_ms) / without_ms}
     if unmatched is not None:
         out["detection"] = _detection(samples, min_visible, unmatched)
     return out
@@ -230,7 +232,8 @@ def report(samples: Sequence[Sample], *, min_visible: float, detect_ms: Sequence
 
 def _outline_cost_line(c: dict[str, Any]) -> str:
     return (f"## outline work (refinement, occlusion labels, smoothing, the cut of masks drawn over a neighbour): "
-            f"{c['cost']:+.2f} ms per apple ({c['with']:.2f} ms with it, {c['without']:.2f} without; the fastest "
+            f"{c['cost']:+.2f} ms per apple ({c['with']:.2f} ms with it, {c['without']:.2f} without, "
+            f"{c['share_of_rest']:.2f}x the rest of the estimate; the fastest "
             f"of --cost-repeats per frame, {c['apples']} apples; target <= 2 ms on one core)")
 
 

@@ -122,7 +122,9 @@ def test_model_masks_are_paired_with_the_truth(tmp_path, cache, capsys):
     assert cost["with"] > 0
     assert cost["without"] > 0
     assert cost["cost"] == pytest.approx(cost["with"] - cost["without"])
+    assert cost["share_of_rest"] == pytest.approx(cost["cost"] / cost["without"])
     assert "## outline work" in out
+    assert f"{cost['share_of_rest']:.2f}x the rest of the estimate" in out
     # Timing the outline work measures copies: the apples measured are the same without it.
     untimed = _bench(tmp_path, cache, "--masks", "model", "--cost-repeats", "0")["runs"]["model"]
     assert untimed["tables"] == run["tables"]
