@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from applefit.camera import CameraIntrinsics
+from applefit.geometry.cloud import backproject
 
 _OPEN = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
 
@@ -42,13 +43,9 @@ def beyond_sphere(mask: NDArray[np.bool_], depth_m: NDArray[np.float64], intrins
     if len(z) < min_region:
         return out
     v, u = np.divmod(at, mask.shape[1])
-    k, c = intrinsics, np.asarray(center_m, dtype=float)
-    # Squared distance of each pixel's 3D point from the center (the back-projection, coordinate by coordinate).
-    dx = (u + (float(origin_px[0]) - k.cx)) * (z / k.fx) - c[0]
-    dy = (v + (float(origin_px[1]) - k.cy)) * (z / k.fy) - c[1]
-    dz = z - c[2]
+    d = backproject(u + float(origin_px[0]), v + float(origin_px[1]), z, intrinsics) - np.asarray(center_m, dtype=float)
     reach = float(radius_m) + threshold_m
-    off = dx * dx + dy * dy + dz * dz > reach * reach
+    off = np.einsum("ij,ij->i", d, d) > reach * reach  # squared distances from the center
     if np.count_nonzero(off) < min_region:
         return out
     far = np.zeros(mask.size, dtype=np.uint8)
