@@ -34,6 +34,9 @@ from applefit.geometry.ransac import ransac
 #: 1-sigma of an outline point placed on a clear colour edge, pixels: a mask at least this
 #: precise is exact (never refined).
 EDGE_SIGMA_PX = 0.5
+#: A detector's mask keeps its blobs of at least this share of the largest one's size: smaller ones
+#: are mostly islands on a neighbouring apple, larger ones mostly the apple seen through a gap.
+DETECTOR_BLOB_SHARE = 0.1
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -210,7 +213,7 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
     """
     approximate = mask_sigma_px > edge_sigma_px
     # Specks around an approximate mask are the detector's noise; an exact mask's pieces are the apple.
-    points, normals, blob = mask_boundary(mask, min_blob_share=0.2 if approximate else 0.0)
+    points, normals, blob = mask_boundary(mask, min_blob_share=DETECTOR_BLOB_SHARE if approximate else 0.0)
     out = Outline(points_px=points, normals=normals, blob=blob, shift_px=np.zeros(len(points)),
                   supported=np.zeros(len(points), dtype=bool), silhouette=np.ones(len(points), dtype=bool))
     if len(points) == 0:

@@ -91,6 +91,22 @@ def test_a_mask_as_precise_as_the_colour_edge_is_left_as_it_is(photo) -> None:
     assert _distance_to_truth(out.points_px).mean() < 0.5  # the exact mask's own boundary is right
 
 
+def test_a_detectors_mask_keeps_the_apple_seen_through_a_gap_but_not_its_specks() -> None:
+    """A branch across an apple leaves a small cap (about 13 % of the rest) below it; a speck sits beside it."""
+    v, u = np.mgrid[0:120, 0:140].astype(float)
+    disc = np.hypot(u - 60.0, v - 60.0) <= 40.0
+    mask = disc & ~((v >= 78.0) & (v < 88.0))  # the branch: rows 78-87; the cap below is 12 rows high
+    mask[55:59, 120:124] = True  # a speck of 16 pixels, 2 % of the largest blob
+    labels = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)[2][1:, cv2.CC_STAT_AREA]
+    assert 0.1 < np.sort(labels)[1] / labels.max() < 0.2  # the old rule (20 % of the largest) dropped the cap
+    out = refine_outline(mask, mask_sigma_px=3.0)
+    assert len(np.unique(out.blob)) == 2
+    assert out.points_px[:, 1].max() > 99.0  # the cap's bottom edge is part of the outline
+    assert out.points_px[:, 0].max() < 101.0  # the speck is not
+    exact = refine_outline(mask, mask_sigma_px=0.5)  # an exact mask keeps every piece
+    assert len(np.unique(exact.blob)) == 3
+
+
 def _bumpy_disc(center: np.ndarray, radius_px: float, *, amplitude_px: float, period_px: float,
                 size: int = 120) -> np.ndarray:
     """A disc whose edge wobbles by +-amplitude_px with period_px along it, as a prototype grid leaves it."""
