@@ -29,6 +29,7 @@ geometry:
   depth_focal_px: 424.0
   noise_correlation_px: 50.0   # pixels per independent depth sample (for honest sigmas)
   mask_edge_sigma_px: 0.5      # 1-sigma error of the mask outline, pixels
+  keypoint_sigma_r: 0.0        # 1-sigma keypoint error, share of the apple's image radius (0: exact; lifted onto the sphere by ray)
   refine_outline: true         # move the outline onto the colour edge; label occlusion boundaries by depth
   refine_search_px: 4.0        # how far along each outline normal the refinement looks, pixels
   grabcut_band_px: 0           # > 0: a detector's mask the refinement finds too wide is re-cut by GrabCut within this many pixels of its outline (3 measured); 0 = off
@@ -84,6 +85,7 @@ detect:
   match_near_px: 3             # a keypoint counts as on the mask within this many pixels
   threads: 0                   # onnxruntime threads per model (0 = all cores)
   mask_edge_sigma_px: 3.0      # outline error of model masks, px (replaces geometry.mask_edge_sigma_px for them)
+  keypoint_sigma_r: 0.07       # keypoint error of the models, share of the apple's image radius (replaces geometry.keypoint_sigma_r)
   tiles: auto                  # large images: auto = also run on overlapping windows when the image side is over
                                # tile_max_scale x the model input (at 416 px never 640x480, 848x480), off, COLSxROWS
   tile_max_scale: 2.5          # auto: each window shrunk at most this many times to the model input

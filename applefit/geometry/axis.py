@@ -66,12 +66,51 @@ def lift_to_sphere(rays: np.ndarray, center: np.ndarray, radius_m: float) -> tup
     return np.where(hit[:, None], front, closest), hit
 
 
+#: Grid over the angle at the sphere's centre between a surface point and the camera's direction.
+_GRID = (np.arange(256) + 0.5) / 256
+
+
+def lift_noisy(rays: np.ndarray, center: np.ndarray, radius_m: float, sigma_r: float) -> np.ndarray:
+    """Unit rays (K, 3) -> (K, 3) points on the visible sphere, for keypoints with a 1-sigma error of ``sigma_r``.
+
+    ``sigma_r`` is the keypoints' image error as a share of the sphere's image radius. Near the
+    limb the depth of a ray's front intersection changes fast with the pixel, so an error of a
+    few pixels tilts the lifted point far towards the camera. Each point is instead the posterior
+    mean direction of its surface point, with keypoints spread evenly over the visible surface
+    (a point at angle theta from the camera's direction, seen from the centre, has area density
+    sin theta) and a Gaussian error of the ray's angle from the centre's direction (exact
+    perspective, so the visible cap ends where the rays graze the sphere).
+    """
+    c = np.asarray(center, float)
+    dist = float(np.linalg.norm(c))
+    view = c / dist
+    unit_rays = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+    along = unit_rays @ view
+    lateral = unit_rays - along[:, None] * view  # the rays' offsets from the centre's direction
+    lateral_n = np.linalg.norm(lateral, axis=1)
+    beta_obs = np.arctan2(lateral_n, along)
+    alpha = math.asin(min(radius_m / dist, 1.0))
+    theta = _GRID * (0.5 * math.pi - alpha)  # visible: up to the grazing rays
+    beta = np.arctan2(radius_m * np.sin(theta), dist - radius_m * np.cos(theta))
+    sigma_beta = sigma_r * math.tan(alpha)
+    weights = np.sin(theta) * np.exp(-0.5 * ((beta_obs[:, None] - beta) / sigma_beta) ** 2)
+    out_dir = lateral / np.maximum(lateral_n, 1e-12)[:, None]
+    # Mean of the unit directions (sin theta outwards, cos theta towards the camera), renormalised.
+    unit = (weights @ np.sin(theta))[:, None] * out_dir - (weights @ np.cos(theta))[:, None] * view
+    norm = np.linalg.norm(unit, axis=1, keepdims=True)
+    unit = np.where(norm > 1e-300, unit / np.maximum(norm, 1e-300), out_dir)  # far off the disc: the limb
+    points: np.ndarray = c + radius_m * unit
+    return points
+
+
 def stem_axis(keypoints: np.ndarray | None, intrinsics: CameraIntrinsics, center: np.ndarray,
-              radius_m: float) -> tuple[np.ndarray | None, AxisStatus, np.ndarray, np.ndarray]:
+              radius_m: float, *, sigma_r: float = 0.0) -> tuple[np.ndarray | None, AxisStatus, np.ndarray, np.ndarray]:
     """3D axis (unit, base -> stem, through ``center``), status, stem point and base point (NaN if unseen).
 
     The stem gives a = (S - C)/|S - C|; the base midpoint M = C - R cos45 a gives a = (C - M)/|C - M|;
-    with both, the two unit vectors are averaged. The base point returned is C - R a.
+    with both, the two unit vectors are averaged. The base point returned is C - R a. ``sigma_r``:
+    the keypoints' 1-sigma image error as a share of the apple's image radius (0: exact keypoints,
+    lifted by ray intersection; else :func:`lift_noisy`).
     """
     nan3 = np.full(3, np.nan)
     status = axis_status(keypoints)
@@ -79,7 +118,7 @@ def stem_axis(keypoints: np.ndarray | None, intrinsics: CameraIntrinsics, center
         return None, status, nan3, nan3
     kp = np.asarray(keypoints, float)
     rays = intrinsics.rays(kp[:, 0], kp[:, 1])
-    pts, _ = lift_to_sphere(rays, center, radius_m)
+    pts = lift_noisy(rays, center, radius_m, sigma_r) if sigma_r > 0 else lift_to_sphere(rays, center, radius_m)[0]
     votes = []
     stem_pt = nan3
     if status in (AxisStatus.STEM_AND_BASE, AxisStatus.STEM_ONLY):

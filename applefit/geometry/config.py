@@ -78,6 +78,10 @@ class GeometryConfig:
     # The perspective-correct circle widens the cone by this many pixels: outline pixel
     # centers lie inside the true silhouette.
     circle_edge_px: float = 0.0
+    # 1-sigma image error of the keypoints as a share of the apple's image radius: 0 for exact
+    # keypoints (lifted onto the sphere by ray intersection); a model's keypoints replace it with
+    # detect.keypoint_sigma_r (applefit.geometry.axis.lift_noisy).
+    keypoint_sigma_r: float = 0.0
     # Without visible keypoints, take the stem axis as image-up for the caliper circle (apples
     # hang stem-up; the thesis's theta is measured from that vertical too).
     assume_stem_up: bool = True
@@ -122,6 +126,8 @@ class GeometryConfig:
                 raise ConfigError(f"geometry {name} must be > 0, got {getattr(self, name)}")
         if self.residual not in ("ray", "orthogonal"):
             raise ConfigError(f"geometry residual must be 'ray' or 'orthogonal', got {self.residual!r}")
+        if self.keypoint_sigma_r < 0:
+            raise ConfigError(f"geometry keypoint_sigma_r must be >= 0, got {self.keypoint_sigma_r}")
         if self.edge_erode_px < 0 or self.border_margin_px < 0 or self.mask_edge_sigma_px < 0:
             raise ConfigError("geometry edge_erode_px, border_margin_px and mask_edge_sigma_px must be >= 0")
         if not 0 <= self.caliper_min_gain <= self.caliper_max_gain:

@@ -116,8 +116,9 @@ class Pipeline:
                  max_covered: float = 0.7) -> None:
         self.detector = detector
         base = geometry if geometry is not None else GeometryConfig()
-        # The detector's masks have their own outline error, not the exact masks' default.
-        self.geometry = dataclasses.replace(base, mask_edge_sigma_px=float(detector.config.mask_edge_sigma_px))
+        # The detector's masks and keypoints have their own errors, not the exact ones' defaults.
+        self.geometry = dataclasses.replace(base, mask_edge_sigma_px=float(detector.config.mask_edge_sigma_px),
+                                            keypoint_sigma_r=float(detector.config.keypoint_sigma_r))
         self.max_covered = float(max_covered)
 
     @classmethod

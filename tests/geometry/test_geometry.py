@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from applefit.camera import D435_640x480 as K
+from applefit.errors import ConfigError
+from applefit.estimate import estimate_points
 from applefit.geometry import PlaneModel, SphereModel, fit_sphere, lift_to_sphere, ransac, thesis_theta
 from applefit.geometry.circle import mask_outline, tangent_cone
 from applefit.geometry.cloud import save_ply, statistical_outliers
@@ -156,6 +158,43 @@ def test_lift_to_sphere_hits_and_misses():
     assert np.linalg.norm(pts[1] - c) == pytest.approx(r)  # closest sphere point to the missing ray
     assert pts[1][0] > 0
     assert pts[1][2] < 1.0
+
+
+def test_noisy_keypoints_are_lifted_nearer_their_true_points_than_by_ray_intersection():
+    """Keypoints spread evenly over an apple's visible surface at 0.6 m, off by 7 % of its image radius."""
+    from applefit.geometry.axis import lift_noisy
+
+    rng = np.random.default_rng(3)
+    c, r, sigma_r = np.array([0.05, -0.03, 0.6]), 0.04, 0.07
+    d = rng.normal(size=(6000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    truth = c + r * d
+    truth = truth[np.einsum("ij,ij->i", d, truth) < 0]  # the surface that faces the camera
+    seen = K.project(truth)
+    r_px = K.fx * r / np.linalg.norm(c)
+    noisy = seen + rng.normal(scale=sigma_r * r_px, size=seen.shape)
+    rays = K.rays(noisy[:, 0], noisy[:, 1])
+
+    def angle_deg(points: np.ndarray) -> np.ndarray:
+        a, b = points - c, truth - c
+        cos = np.einsum("ij,ij->i", a, b) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+        deg: np.ndarray = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        return deg
+
+    ray_err = angle_deg(lift_to_sphere(rays, c, r)[0])
+    noisy_err = angle_deg(lift_noisy(rays, c, r, sigma_r))
+    assert noisy_err.mean() < 0.95 * ray_err.mean()
+    assert np.sqrt(np.mean(noisy_err**2)) < 0.95 * np.sqrt(np.mean(ray_err**2))
+    # The gain is at the limb, where a pixel moves the ray's front intersection far in depth.
+    from_camera = np.degrees(np.arccos(np.clip((c - truth) @ (c / np.linalg.norm(c)) / r, -1.0, 1.0)))
+    limb = from_camera > 70.0
+    assert noisy_err[limb].mean() < 0.85 * ray_err[limb].mean()
+    # Nearly exact keypoints away from the limb are lifted where their rays meet the sphere.
+    exact = K.rays(seen[:, 0], seen[:, 1])
+    central = from_camera < 45.0
+    assert np.abs(lift_noisy(exact[central], c, r, 0.005) - truth[central]).max() < 3e-4
+    with pytest.raises(ConfigError, match="keypoint_sigma_r"):
+        estimate_points(np.zeros((10, 3)), keypoint_sigma_r=-0.1)
 
 
 def test_thesis_theta_convention():

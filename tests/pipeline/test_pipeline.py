@@ -80,3 +80,10 @@ def test_bad_inputs_raise_input_errors(pipeline: Pipeline) -> None:
         pipeline.process(rgb, depth[:240], D435_640x480)
     with pytest.raises(InputError, match="intrinsics"):
         pipeline.process(rgb[:240, :320], depth[:240, :320], D435_640x480)
+
+
+def test_the_pipeline_lifts_its_models_keypoints_as_noisy_ones() -> None:
+    """The detector's keypoint error replaces the geometry's exact-keypoint default, as its mask sigma does."""
+    pipe = Pipeline.from_config(None)
+    assert pipe.geometry.keypoint_sigma_r == pipe.detector.config.keypoint_sigma_r > 0
+    assert pipe.geometry.mask_edge_sigma_px == pipe.detector.config.mask_edge_sigma_px
