@@ -19,7 +19,8 @@ Per apple (:func:`applefit.estimate_apples` drives it, parameters in :class:`Geo
    the center distance is solved so that the sphere's front surface meets the measured depths.
 5. Caliper circle (:func:`caliper_circle`): the silhouette's width across the stem axis (from
    keypoints, else image-up), what a caliper reads on a fruit that is not a sphere.
-6. Stem axis (:func:`stem_axis`): keypoints lifted to the fitted sphere by ray intersection;
+6. Stem axis (:func:`stem_axis`): keypoints lifted to the fitted sphere by ray intersection, or a
+   model's noisy keypoints by their posterior over the visible surface (:func:`lift_noisy`);
    thesis theta (:func:`thesis_theta`) and its visibility cases.
 7. Uncertainty (:mod:`~applefit.geometry.uncertainty`): the expected 1-sigma radius error of the
    silhouette and sphere estimates, which weights the recommended estimate; the physical limit
@@ -30,7 +31,7 @@ Helpers used by these steps (outline extraction, Taubin's fit, trial counts, ...
 their modules.
 """
 
-from applefit.geometry.axis import lift_to_sphere, stem_axis, thesis_theta
+from applefit.geometry.axis import lift_noisy, lift_to_sphere, stem_axis, thesis_theta
 from applefit.geometry.bounds import radius_crb_m
 from applefit.geometry.circle import CircleEstimate, caliper_circle, perspective_circle, thesis_circle
 from applefit.geometry.cloud import backproject, depth_to_metres, save_ply, statistical_outliers
@@ -58,6 +59,7 @@ __all__ = [
     "depth_to_metres",
     "fit_sphere",
     "grabcut_mask",
+    "lift_noisy",
     "lift_to_sphere",
     "perspective_circle",
     "radius_crb_m",
