@@ -195,6 +195,12 @@ def test_noisy_keypoints_are_lifted_nearer_their_true_points_than_by_ray_interse
     assert np.abs(lift_noisy(exact[central], c, r, 0.005) - truth[central]).max() < 3e-4
     with pytest.raises(ConfigError, match="keypoint_sigma_r"):
         estimate_points(np.zeros((10, 3)), keypoint_sigma_r=-0.1)
+    # A keypoint far off the apple's disc lands on its limb, on the keypoint's side.
+    u0, v0 = K.project(c)
+    (off,) = lift_noisy(K.rays(np.array([u0 + 300.0]), np.array([v0])), c, r, sigma_r)
+    assert np.linalg.norm(off - c) == pytest.approx(r)
+    assert (off - c) @ (c / np.linalg.norm(c)) == pytest.approx(0.0, abs=1e-3 * r)
+    assert off[0] > c[0]
 
 
 def test_thesis_theta_convention():
