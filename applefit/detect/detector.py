@@ -87,9 +87,9 @@ class DetectConfig:
     # prototype cell, not a value fitted to data.
     mask_edge_sigma_px: float = 3.0
     # 1-sigma image error of the keypoints as a share of the apple's image radius; replaces
-    # geometry.keypoint_sigma_r (0, exact keypoints). The bundled keypoint model's validation error
-    # (median 1.79 crop pixels on crops 1.5 times the mask's box, 64 pixels) is 0.084 of the radius
-    # in two dimensions, 0.07 along one.
+    # geometry.keypoint_sigma_r (0, exact keypoints). The default is the bundled keypoint model's
+    # validation error along one direction (its crop spans 1.5 times the mask's box; model card),
+    # not a value fitted to a bench.
     keypoint_sigma_r: float = 0.07
     # Images much larger than the model input (applefit.detect.tiles): "auto" cuts an image whose
     # side is over tile_max_scale x the segmentation model's input into the fewest overlapping
