@@ -9,8 +9,16 @@ import pytest
 
 from applefit.camera import D435_640x480 as K
 from applefit.errors import ConfigError
-from applefit.estimate import estimate_points
-from applefit.geometry import PlaneModel, SphereModel, fit_sphere, lift_to_sphere, ransac, thesis_theta
+from applefit.geometry import (
+    GeometryConfig,
+    PlaneModel,
+    SphereModel,
+    fit_sphere,
+    lift_noisy,
+    lift_to_sphere,
+    ransac,
+    thesis_theta,
+)
 from applefit.geometry.circle import mask_outline, tangent_cone
 from applefit.geometry.cloud import save_ply, statistical_outliers
 from applefit.geometry.noise import DepthNoiseModel
@@ -162,8 +170,6 @@ def test_lift_to_sphere_hits_and_misses():
 
 def test_noisy_keypoints_are_lifted_nearer_their_true_points_than_by_ray_intersection():
     """Keypoints spread evenly over an apple's visible surface at 0.6 m, off by 7 % of its image radius."""
-    from applefit.geometry.axis import lift_noisy
-
     rng = np.random.default_rng(3)
     c, r, sigma_r = np.array([0.05, -0.03, 0.6]), 0.04, 0.07
     d = rng.normal(size=(6000, 3))
@@ -194,7 +200,7 @@ def test_noisy_keypoints_are_lifted_nearer_their_true_points_than_by_ray_interse
     central = from_camera < 45.0
     assert np.abs(lift_noisy(exact[central], c, r, 0.005) - truth[central]).max() < 3e-4
     with pytest.raises(ConfigError, match="keypoint_sigma_r"):
-        estimate_points(np.zeros((10, 3)), keypoint_sigma_r=-0.1)
+        GeometryConfig(keypoint_sigma_r=-0.1)
     # A keypoint far off the apple's disc lands on its limb, on the keypoint's side.
     u0, v0 = K.project(c)
     (off,) = lift_noisy(K.rays(np.array([u0 + 300.0]), np.array([v0])), c, r, sigma_r)
