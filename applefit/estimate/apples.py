@@ -43,6 +43,9 @@ LEAK_RADIUS_SHARE = 0.3
 LEAK_NOISE_SIGMA = 3.0
 #: ... and only when the rest keeps at least this share of the mask (else the sphere is in doubt).
 LEAK_MIN_KEPT = 0.5
+#: How far (px) a circle fitted through a mask's boundary pixel centres lies inside the mask's
+#: outline on average: half a pixel (the extremes, which the enclosing circle reads, reach it).
+PIXEL_CENTRE_INSET_PX = 0.5
 
 
 def _touches_border(mask: np.ndarray, margin: int) -> bool:
@@ -106,9 +109,12 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     # re-cut or cut free of a neighbour.
     approximate = cfg.mask_edge_sigma_px > EDGE_SIGMA_PX
 
-    def outline_of(apple: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, tuple[float, float]]:
-        """Outline points (image px), silhouette labels, the apple's own pixels, (circle, caliper) edge px."""
-        pixel_centres = (cfg.circle_edge_px, cfg.caliper_edge_px)
+    def outline_of(apple: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray,
+                                               tuple[float, float, float]]:
+        """Outline points (image px), silhouette labels, the apple's own pixels, (circle, caliper, fit) edge px."""
+        # Boundary pixel centres: the extremes reach the true outline, a fit through all of them
+        # lies half a pixel inside it.
+        pixel_centres = (cfg.circle_edge_px, cfg.caliper_edge_px, PIXEL_CENTRE_INSET_PX)
         if not cfg.refine_outline:
             return mask_outline(apple) + np.array([x0, y0], np.float32), None, apple, pixel_centres
         refined = refine_outline(apple, rgb=rgb_c, depth_m=depth_c, search_px=cfg.refine_search_px,
@@ -121,12 +127,12 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
             # The apple's own pixels: inside the refined outline (a wide mask's rim is background).
             # Its points lie on the boundary, not on pixel centres: no edge widening.
             return (refined.points_px.astype(np.float32), labels, refined.to_mask(apple.shape, origin_px=(x0, y0)),
-                    (0.0, 0.0))
+                    (0.0, 0.0, 0.0))
         # An outline as precise as the colour edge stays as it is: its pixel centres, as the
         # circle methods take them without refinement.
         return (refined.points_px - 0.5 * refined.normals).astype(np.float32), labels, apple, pixel_centres
 
-    outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
+    outline, silhouette, region, (circle_edge_px, caliper_edge_px, fit_edge_px) = outline_of(crop)
     if rgb_c is not None and cfg.grabcut_band_px > 0 and approximate and out.outline_shift_px < 0.0:
         # The colour edges say the detector's mask is too wide: cut it anew on the colour image and
         # refine the cut. A mask found too narrow is left to the refinement, which grows it (GrabCut
@@ -135,7 +141,7 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         cut = grabcut_mask(crop, rgb_c, band_px=cfg.grabcut_band_px)
         if cut is not crop:  # the same mask back (no cut possible): its refinement above stands
             crop = cut
-            outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(crop)
+            outline, silhouette, region, (circle_edge_px, caliper_edge_px, fit_edge_px) = outline_of(crop)
 
     # Points: eroded mask (flying pixels sit on the edge) when enough survive, then a depth gate.
     u, v, z = mask_pixels(region, depth_c)
@@ -202,14 +208,14 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
             kept = without_leak(crop, leak)
             if kept.sum() >= LEAK_MIN_KEPT * n_px:
                 # The sphere keeps its fit: its consensus already left the neighbour out.
-                outline, silhouette, region, (circle_edge_px, caliper_edge_px) = outline_of(kept)
+                outline, silhouette, region, (circle_edge_px, caliper_edge_px, fit_edge_px) = outline_of(kept)
                 fill = float(kept.sum()) / max(math.pi * enclosing_circle_px(kept)[2] ** 2, 1.0)
                 out.mask_fill = fill
                 notes.append(f"{100 * leak.sum() / n_px:.0f} % of the mask lies off the apple's sphere "
                              f"(a neighbour): outlined without it")
 
     pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px,
-                            silhouette=silhouette)
+                            silhouette=silhouette, fit=cfg.silhouette_fit, fit_edge_px=fit_edge_px)
     out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
     sil, sil_name = pc, Method.CIRCLE_PC
     if np.isfinite(pc.radius_m):

@@ -22,7 +22,9 @@ import cv2
 import numpy as np
 
 from applefit.camera import CameraIntrinsics
+from applefit.errors import InputError
 from applefit.geometry.circle2d import fit_circle_cov
+from applefit.geometry.config import SILHOUETTE_FITS
 
 
 def _nan3() -> np.ndarray:
@@ -111,10 +113,16 @@ def tangent_cone(outline_px: np.ndarray, intrinsics: CameraIntrinsics, *, start_
         axis = rot.T @ np.array([gx / scale, gy / scale, 1.0])
         axis /= np.linalg.norm(axis)
         tan_a = rho / scale
+    return axis, _widened(math.atan(tan_a), axis, edge_px, k)
+
+
+def _widened(alpha: float, axis: np.ndarray, edge_px: float, intrinsics: CameraIntrinsics) -> float:
+    """Cone half-angle ``alpha`` widened by ``edge_px`` pixels of the real camera."""
+    if not edge_px:
+        return alpha
     # A pixel at the cone axis subtends 1/f; farther off-axis it subtends less of the cone (cos^2).
-    cos_off = axis[2]
-    tan_a += edge_px / k.fx * cos_off * cos_off
-    return axis, math.atan(tan_a)
+    cos_off = float(axis[2])
+    return math.atan(math.tan(alpha) + edge_px / intrinsics.fx * cos_off * cos_off)
 
 
 def fitted_cone(silhouette_px: np.ndarray, intrinsics: CameraIntrinsics, *, start_px: tuple[float, float],
@@ -156,14 +164,25 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
                        start_px: tuple[float, float], edge_px: float = 0.0,
                        silhouette: np.ndarray | None = None, min_silhouette_share: float = 0.9,
                        min_silhouette_points: int = 12, min_arc_deg: float = 120.0,
-                       full_arc_deg: float = 270.0) -> CircleEstimate:
+                       full_arc_deg: float = 270.0, fit: str = "enclosing",
+                       fit_edge_px: float = 0.0) -> CircleEstimate:
     """Sphere tangent to the mask's silhouette cone whose front surface meets the measured depths.
 
     ``points_m`` (N, 3) are the mask's back-projected (outlier-free) points. For a ray at angle
     beta from the cone axis, a sphere of center distance D and cone half-angle alpha has its
     front surface at range D (cos beta - sqrt(sin^2 alpha - sin^2 beta)); each point gives a D,
     the median is kept.
+
+    ``fit``: "enclosing", the smallest cone holding the outline (exact on a sphere's
+    silhouette, and the widest width of an ellipsoid's, but read off a few extreme outline
+    points); or "least_squares", the cone through the silhouette points in the least-squares
+    sense (every point counts, so a bump or a generously drawn stretch of outline moves it
+    less, but it reads the mean radius of an elongated silhouette, not its largest).
+    ``fit_edge_px`` widens a fitted cone (the arc fit of a partly hidden apple, or
+    "least_squares") by that many pixels, as ``edge_px`` the enclosing one.
     """
+    if fit not in SILHOUETTE_FITS:
+        raise InputError(f"fit must be one of {SILHOUETTE_FITS}, got {fit!r}")
     if len(outline_px) == 0 or len(points_m) == 0:
         return CircleEstimate()
     axis, alpha = tangent_cone(outline_px, intrinsics, start_px=start_px, edge_px=edge_px)
@@ -173,7 +192,17 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
         # Part of the outline is an occluder's edge: the apple's circle is the one through its own
         # silhouette points; the visible patch (the enclosing cone) lies inside it.
         fit_axis, fit_alpha, coverage_deg, sigma = fitted_cone(outline_px[silhouette], intrinsics, start_px=start_px)
+        fit_alpha = _widened(fit_alpha, fit_axis, fit_edge_px, intrinsics)
         if np.isfinite(fit_alpha) and fit_alpha >= alpha and coverage_deg >= min_arc_deg:
+            fitted = _sphere_in_cone(points_m, fit_axis, math.sin(fit_alpha), intrinsics,
+                                     radius_px=math.tan(fit_alpha) * intrinsics.fx)
+            fitted.arc_sigma_per_px = sigma
+            return fitted
+    if fit == "least_squares":
+        own = outline_px if silhouette is None or not silhouette.any() else outline_px[silhouette]
+        fit_axis, fit_alpha, _, sigma = fitted_cone(own, intrinsics, start_px=start_px)
+        fit_alpha = _widened(fit_alpha, fit_axis, fit_edge_px, intrinsics)
+        if np.isfinite(fit_alpha):
             fitted = _sphere_in_cone(points_m, fit_axis, math.sin(fit_alpha), intrinsics,
                                      radius_px=math.tan(fit_alpha) * intrinsics.fx)
             fitted.arc_sigma_per_px = sigma

@@ -7,6 +7,10 @@ from dataclasses import dataclass
 from applefit.errors import ConfigError
 from applefit.geometry.noise import DepthNoiseModel
 
+#: How the perspective-correct circle fits the silhouette's cone (``silhouette_fit``;
+#: :func:`applefit.geometry.circle.perspective_circle`).
+SILHOUETTE_FITS = ("enclosing", "least_squares")
+
 
 @dataclass(frozen=True, slots=True)
 class GeometryConfig:
@@ -75,6 +79,10 @@ class GeometryConfig:
     # Outline an approximate (detector's) mask without the part whose depth lies off the apple's
     # fitted sphere: a neighbour the mask was drawn over (applefit.geometry.leak).
     leak_cut: bool = True
+    # The perspective-correct circle's cone: "enclosing" (the smallest cone holding the outline,
+    # read off its extremes) or "least_squares" (fitted through every silhouette point: for
+    # masks drawn generously, by hand; README "The silhouette's circle" says what each measures).
+    silhouette_fit: str = "enclosing"
     # The perspective-correct circle widens the cone by this many pixels: outline pixel
     # centers lie inside the true silhouette.
     circle_edge_px: float = 0.0
@@ -133,6 +141,8 @@ class GeometryConfig:
         if not 0 <= self.caliper_min_gain <= self.caliper_max_gain:
             raise ConfigError(f"geometry caliper gains need 0 <= caliper_min_gain <= caliper_max_gain, "
                               f"got {self.caliper_min_gain}, {self.caliper_max_gain}")
+        if self.silhouette_fit not in SILHOUETTE_FITS:
+            raise ConfigError(f"geometry silhouette_fit must be one of {SILHOUETTE_FITS}, got {self.silhouette_fit!r}")
         if self.grabcut_band_px < 0:
             raise ConfigError(f"geometry grabcut_band_px must be >= 0 (0 = off), got {self.grabcut_band_px}")
         if self.outline_smooth_px != 0 and (self.outline_smooth_px < 5 or self.outline_smooth_px % 2 != 1):

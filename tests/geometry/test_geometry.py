@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from applefit.camera import D435_640x480 as K
-from applefit.errors import ConfigError
+from applefit.errors import ConfigError, InputError
 from applefit.geometry import (
     GeometryConfig,
     PlaneModel,
@@ -19,7 +19,7 @@ from applefit.geometry import (
     ransac,
     thesis_theta,
 )
-from applefit.geometry.circle import mask_outline, tangent_cone
+from applefit.geometry.circle import mask_outline, perspective_circle, tangent_cone
 from applefit.geometry.cloud import save_ply, statistical_outliers
 from applefit.geometry.noise import DepthNoiseModel
 from applefit.geometry.ransac import required_trials
@@ -154,6 +154,62 @@ def test_tangent_cone_of_an_off_axis_sphere():
         # outline pixel centers sit within a pixel inside the true silhouette
         true_alpha = math.asin(0.04 / np.linalg.norm(c))
         assert -1.2 / K.fx < alpha - true_alpha < 0.3 / K.fx
+
+
+def _sphere_mask_and_points(center: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    z = sphere_depth(K, center, radius)
+    v, u = np.nonzero(np.isfinite(z))
+    return np.isfinite(z), K.backproject(u.astype(float), v.astype(float), z[v, u])
+
+
+def test_the_least_squares_silhouette_fit_is_not_moved_by_a_generously_drawn_stretch():
+    # A mask drawn 3 px beyond the apple along a fifth of its outline (as a hand or a coarse
+    # detector draws it): the enclosing cone reads that stretch, the least-squares cone averages it.
+    c, r = np.array([0.03, 0.02, 0.6]), 0.04
+    mask, pts = _sphere_mask_and_points(c, r)
+    u0, v0 = K.project(c)
+    vv, uu = np.mgrid[0:K.height, 0:K.width]
+    angle = np.arctan2(vv - v0, uu - u0)
+    grown = np.hypot(uu - u0, vv - v0) <= K.fx * r / math.sqrt(c @ c - r * r) + 3.0
+    drawn = mask | (grown & (np.abs(angle) < math.pi / 5))
+    outline = mask_outline(drawn)
+    start = (float(u0), float(v0))
+    enclosing = perspective_circle(outline, pts, K, start_px=start)
+    fitted = perspective_circle(outline, pts, K, start_px=start, fit="least_squares")
+    exact = perspective_circle(mask_outline(mask), pts, K, start_px=start, fit="least_squares")
+    px_m = np.linalg.norm(c) / K.fx
+    assert abs(exact.radius_m - r) < 0.6 * px_m  # a whole sphere's outline: both fits agree with the truth
+    assert enclosing.radius_m - r > 1.0 * px_m  # the drawn stretch widens the enclosing cone
+    assert abs(fitted.radius_m - r) < 0.5 * (enclosing.radius_m - r)
+    with pytest.raises(InputError, match="fit must be one of"):
+        perspective_circle(outline, pts, K, start_px=start, fit="median")
+    with pytest.raises(ConfigError, match="silhouette_fit"):
+        GeometryConfig(silhouette_fit="median")
+
+
+@pytest.mark.parametrize("center", [(0.03, 0.02, 0.6), (-0.1, 0.05, 1.2)])
+@pytest.mark.parametrize("cut", [0.0, -0.3])
+def test_an_arc_fit_through_pixel_centres_is_widened_onto_the_outline(center, cut):
+    # A leaf's straight edge hides the right half of a sphere (or more): the arc fit through the
+    # visible silhouette's pixel centres lies half a pixel inside the outline unless widened.
+    c, r = np.array(center), 0.04
+    full = np.isfinite(sphere_depth(K, c, r))
+    u0, v0 = K.project(c)
+    _, uu = np.mgrid[0:K.height, 0:K.width]
+    edge_u = u0 + cut * K.fx * r / math.sqrt(c @ c - r * r)
+    mask = full & (uu < edge_u)
+    z = sphere_depth(K, c, r)
+    v, u = np.nonzero(mask)
+    pts = K.backproject(u.astype(float), v.astype(float), z[v, u])
+    outline = mask_outline(mask)
+    own = outline[:, 0] < edge_u - 1.0  # the occluder's edge is no silhouette
+    px_m = np.linalg.norm(c) / K.fx
+    plain = perspective_circle(outline, pts, K, start_px=(float(u0), float(v0)), silhouette=own)
+    widened = perspective_circle(outline, pts, K, start_px=(float(u0), float(v0)), silhouette=own,
+                                 fit_edge_px=0.5)
+    assert np.isfinite(widened.arc_sigma_per_px)  # sized by the arc, not by the visible patch
+    assert abs(widened.radius_m - r) < 0.25 * px_m
+    assert plain.radius_m - r < -0.25 * px_m
 
 
 def test_lift_to_sphere_hits_and_misses():
