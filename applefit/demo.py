@@ -19,11 +19,8 @@ import numpy as np
 from applefit.errors import AppleFitError
 from applefit.estimate import estimate_apples
 from applefit.pipeline import Pipeline, match_truth
-from applefit.results import AppleEstimate
+from applefit.results import RADIUS_ATTRIBUTES, AppleEstimate
 from applefit.synth import AppleTruth, render_frame, save_frame
-
-METHODS = (("circle", "circle_radius"), ("circle_pc", "circle_pc_radius"), ("sphere", "sphere_radius"),
-           ("recommended", "radius"))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -87,12 +84,12 @@ def _single_frames(args: argparse.Namespace, out: Path, pipeline: Pipeline | Non
                   f"{2000 * a.circle_pc_radius:7.1f} {2000 * a.sphere_radius:7.1f} {2000 * a.radius:7.1f} "
                   f"{model_d[t]:7.1f}  {a.status}")
     _print_table("diameter error, ground-truth masks and keypoints (apples >= 30 % visible)",
-                 [(name, _errors_mm(gt_apples, gt_truths, attr)) for name, attr in METHODS])
+                 [(name, _errors_mm(gt_apples, gt_truths, attr)) for name, attr in RADIUS_ATTRIBUTES])
     if pipeline is not None:
         recall = n_found / n_true if n_true else float("nan")
         print(f"\ndetection recall (apples >= 30 % visible, mask IoU >= 0.5): {n_found}/{n_true} = {recall:.1%}")
         _print_table("diameter error, masks and keypoints from the bundled models (detected apples)",
-                     [(name, _errors_mm(det_apples, det_truths, attr)) for name, attr in METHODS])
+                     [(name, _errors_mm(det_apples, det_truths, attr)) for name, attr in RADIUS_ATTRIBUTES])
     print(f"\nframes (npz + png + truth json): {frames_dir}")
 
 

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from applefit.bench.stats import error_stats, format_table
-from applefit.results import AppleEstimate
+from applefit.results import RADIUS_ATTRIBUTES, AppleEstimate
 from applefit.results.status import AppleStatus, AxisStatus
 
 if TYPE_CHECKING:
@@ -27,8 +27,6 @@ DIST_BINS = ((0.3, 0.6), (0.6, 1.0), (1.0, 1.5), (1.5, 2.0))
 #: The near and far ranges of the targets (and of the summary).
 RANGES = ((0.3, 1.0), (1.0, 2.0))
 VIS_BINS = ((0.8, 1.01, ">80 %"), (0.5, 0.8, "50-80 %"), (0.3, 0.5, "30-50 %"), (0.0, 0.3, "<30 %"))
-METHODS = (("circle", "circle_radius"), ("circle_pc", "circle_pc_radius"), ("caliper", "caliper_radius"),
-           ("sphere", "sphere_radius"), ("recommended", "radius"))
 #: The tables of diameter errors by method, in print order.
 ERROR_TABLES = ("distance", "shape", "visible", "border")
 
@@ -67,7 +65,7 @@ def _pct(x: np.ndarray, q: float) -> float:
 
 def _bin(samples: Sequence[Sample]) -> dict[str, Any]:
     return {"n": len(samples), "median_iou": _median([s.iou for s in samples]),
-            "methods": {name: error_stats(_err_mm(samples, attr)) for name, attr in METHODS}}
+            "methods": {name: error_stats(_err_mm(samples, attr)) for name, attr in RADIUS_ATTRIBUTES}}
 
 
 def _est(s: Sample) -> AppleEstimate:
@@ -239,12 +237,12 @@ def _outline_cost_line(c: dict[str, Any]) -> str:
 
 def _full_table(cells: dict[str, Any], *, iou: bool = False) -> str:
     head = ["bin", "n"] + (["IoU"] if iou else [])
-    for name, _ in METHODS:
+    for name, _ in RADIUS_ATTRIBUTES:
         head += [f"{name} MAE", "bias", "RMSE"]
     rows = []
     for label, cell in cells.items():
         line: list[Any] = [label, cell["n"]] + ([cell["median_iou"]] if iou else [])
-        for name, _ in METHODS:
+        for name, _ in RADIUS_ATTRIBUTES:
             s = cell["methods"][name]
             line += [s["mae"], s["bias"], s["rmse"]]
         rows.append(line)
@@ -256,8 +254,8 @@ def _mae_bias(s: dict[str, float]) -> str:
 
 
 def _compact_table(cells: dict[str, Any]) -> str:
-    head = ["bin", "n", "mask IoU"] + [name for name, _ in METHODS]
-    rows = [[label, cell["n"], cell["median_iou"]] + [_mae_bias(cell["methods"][name]) for name, _ in METHODS]
+    head = ["bin", "n", "mask IoU"] + [name for name, _ in RADIUS_ATTRIBUTES]
+    rows = [[label, cell["n"], cell["median_iou"]] + [_mae_bias(cell["methods"][name]) for name, _ in RADIUS_ATTRIBUTES]
             for label, cell in cells.items()]
     return format_table(head, rows)
 

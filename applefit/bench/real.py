@@ -42,12 +42,8 @@ from applefit.bench.akfruit import CREDIT, AkFruitFrame, AkFruitObject, data_dir
 from applefit.bench.stats import error_stats, format_table, paired_mask_ious
 from applefit.geometry.config import GeometryConfig
 from applefit.geometry.noise import DepthNoiseModel
-from applefit.results import AppleEstimate
+from applefit.results import RADIUS_ATTRIBUTES, AppleEstimate
 
-#: Method label -> AppleEstimate radius attribute.
-METHODS: tuple[tuple[str, str], ...] = (("circle", "circle_radius"), ("circle_pc", "circle_pc_radius"),
-                                        ("caliper", "caliper_radius"), ("sphere", "sphere_radius"),
-                                        ("recommended", "radius"))
 SOURCES: tuple[str, ...] = ("hand", "model")
 
 #: Far end (m) of the Azure Kinect's NFOV unbinned depth mode's operating range (Microsoft, "Azure
@@ -140,7 +136,7 @@ class View:
             "status": None if self.est is None else str(self.est.status),
             "method": None if self.est is None else str(self.est.method),
         }
-        out.update({f"{name}_diameter_mm": self.diameter_mm(attr) for name, attr in METHODS})
+        out.update({f"{name}_diameter_mm": self.diameter_mm(attr) for name, attr in RADIUS_ATTRIBUTES})
         return out
 
 
@@ -220,7 +216,7 @@ def measure_model(frames: Sequence[AkFruitFrame], config: Path | None, noise: st
 
 def method_stats(views: Sequence[View]) -> dict[str, dict[str, float]]:
     """Per method: n, MAE, bias, RMSE of the diameter error (mm) over ``views`` that have a value."""
-    return {name: error_stats(np.array([v.error_mm(attr) for v in views])) for name, attr in METHODS}
+    return {name: error_stats(np.array([v.error_mm(attr) for v in views])) for name, attr in RADIUS_ATTRIBUTES}
 
 
 def _groups(result: SourceResult) -> list[tuple[str, list[View]]]:
@@ -244,8 +240,9 @@ def summarise(result: SourceResult) -> dict[str, Any]:
         "errors_mm": {label: method_stats(views) | {"views": len(views)} for label, views in _groups(result)},
         "spheres": [{"frame": v.frame_name, "fruit_id": v.obj.fruit_id, "true_diameter_mm": v.obj.diameter_mm,
                      "found": v.est is not None, "iou": v.iou,
-                     **{f"{name}_diameter_mm": v.diameter_mm(attr) for name, attr in METHODS},
-                     **{f"{name}_error_pct": 100.0 * v.error_mm(attr) / v.obj.diameter_mm for name, attr in METHODS}}
+                     **{f"{name}_diameter_mm": v.diameter_mm(attr) for name, attr in RADIUS_ATTRIBUTES},
+                     **{f"{name}_error_pct": 100.0 * v.error_mm(attr) / v.obj.diameter_mm
+                        for name, attr in RADIUS_ATTRIBUTES}}
                     for v in result.spheres],
         "views": [v.record() for v in result.views],
     }
@@ -253,13 +250,13 @@ def summarise(result: SourceResult) -> dict[str, Any]:
 
 def _error_table(result: SourceResult) -> str:
     head = ["views", "n"]
-    for name, _ in METHODS:
+    for name, _ in RADIUS_ATTRIBUTES:
         head += [f"{name} MAE", "bias", "RMSE"]
     rows = []
     for label, views in _groups(result):
         stats = method_stats(views)
         line: list[Any] = [label, len(views)]
-        for name, _ in METHODS:
+        for name, _ in RADIUS_ATTRIBUTES:
             line += [stats[name]["mae"], stats[name]["bias"], stats[name]["rmse"]]
         rows.append(line)
     return format_table(head, rows)
@@ -269,14 +266,14 @@ def _sphere_table(result: SourceResult) -> str:
     rows = []
     for v in result.spheres:
         line: list[Any] = [v.frame_name[:15], v.obj.fruit_id, v.obj.diameter_mm]
-        for _, attr in METHODS:
+        for _, attr in RADIUS_ATTRIBUTES:
             d = v.diameter_mm(attr)
             if v.est is None:
                 line.append("not found")
             else:
                 line.append("n/a" if not math.isfinite(d) else f"{d:.1f} ({100 * (d / v.obj.diameter_mm - 1):+.1f} %)")
         rows.append(line)
-    return format_table(["frame", "sphere", "true mm", *(f"{n} mm (error)" for n, _ in METHODS)], rows,
+    return format_table(["frame", "sphere", "true mm", *(f"{n} mm (error)" for n, _ in RADIUS_ATTRIBUTES)], rows,
                         floatfmt="{:.1f}")
 
 
@@ -285,11 +282,11 @@ def _view_table(result: SourceResult) -> str:
     for v in result.views:
         line: list[Any] = [v.obj.fruit_id, v.frame_name[:15], v.distance_m, "yes" if v.obj.occluded else "no",
                            v.obj.diameter_mm]
-        line += [v.diameter_mm(attr) for _, attr in METHODS]
+        line += [v.diameter_mm(attr) for _, attr in RADIUS_ATTRIBUTES]
         line += [v.iou, "not found" if v.est is None else str(v.est.status)]
         rows.append(line)
-    return format_table(["fruit_id", "frame", "distance m", "occluded", "true mm", *(f"{n} mm" for n, _ in METHODS),
-                         "IoU", "status"], rows, floatfmt="{:.2f}")
+    return format_table(["fruit_id", "frame", "distance m", "occluded", "true mm",
+                         *(f"{n} mm" for n, _ in RADIUS_ATTRIBUTES), "IoU", "status"], rows, floatfmt="{:.2f}")
 
 
 def print_source(result: SourceResult, *, verbose: bool) -> None:

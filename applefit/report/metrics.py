@@ -31,6 +31,7 @@ class Method:
 METHODS: tuple[Method, ...] = (
     Method("circle", "circle_radius_m", "Thesis circle", "#d95f02"),
     Method("circle_pc", "circle_pc_radius_m", "Perspective-correct circle", "#7570b3"),
+    Method("caliper", "caliper_radius_m", "Caliper across the stem axis", "#e7298a"),
     Method("sphere", "sphere_radius_m", "Sphere fit", "#1b6ac9"),
     Method("recommended", "radius_m", "Recommended", "#1b9e77"),
 )

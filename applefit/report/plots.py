@@ -177,11 +177,15 @@ def bland_altman_truth(table: ApplesTable, summary: dict[str, Any]) -> str | Non
     """Bland-Altman of each method against the ground-truth diameter."""
     if not summary.get("accuracy"):
         return None
-    fig, axes = _figure(11.0, 7.6, ncols=2, nrows=2)
+    ncols = 2
+    nrows = -(-len(METHODS) // ncols)
+    fig, axes = _figure(11.0, 3.8 * nrows, ncols=ncols, nrows=nrows)
     gt = 2000.0 * table["gt_radius_m"]
-    for ax, m in zip(axes.flat, METHODS, strict=True):  # one panel per method
+    for ax, m in zip(axes.flat, METHODS, strict=False):  # one panel per method
         _ba_panel(ax, 2000.0 * table[m.column], gt, m.color, f"{m.label} vs ground truth",
                   "mean of estimate and truth diameter (mm)", "estimate - truth (mm)")
+    for ax in axes.flat[len(METHODS):]:
+        ax.set_visible(False)
     fig.suptitle("Bland-Altman: each method against the ground truth")
     return _png(fig)
 

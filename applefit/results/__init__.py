@@ -11,7 +11,7 @@
   counted apple): :func:`counted_ids`, :func:`fuse_apples` (:mod:`~applefit.results.unique`).
 """
 
-from applefit.results.apple import AppleEstimate
+from applefit.results.apple import RADIUS_ATTRIBUTES, AppleEstimate
 from applefit.results.schema import COLUMNS, GT_COLUMNS, REQUIRED_COLUMNS, THESIS_COLUMNS, estimate_row
 from applefit.results.status import AXIS_STATUSES, AppleStatus, AxisStatus, CaliperAxisSource, Method, SphereStatus
 from applefit.results.table import ApplesTable, read_apples_csv
@@ -35,6 +35,7 @@ __all__ = [
     "COUNT_DEFINITION",
     "FRAME_CORRELATION",
     "GT_COLUMNS",
+    "RADIUS_ATTRIBUTES",
     "REQUIRED_COLUMNS",
     "THESIS_COLUMNS",
     "UNIQUE_COLUMNS",

@@ -95,3 +95,9 @@ class AppleEstimate:
                 value = str(value)
             out[f.name] = value
         return out
+
+
+#: Each method's name and the :class:`AppleEstimate` attribute holding its radius (m), in display order.
+RADIUS_ATTRIBUTES: tuple[tuple[str, str], ...] = (
+    ("circle", "circle_radius"), ("circle_pc", "circle_pc_radius"), ("caliper", "caliper_radius"),
+    ("sphere", "sphere_radius"), ("recommended", "radius"))

@@ -25,7 +25,7 @@ THESIS_COLUMNS: tuple[str, ...] = ("ID", "Timestamp", "X_m", "Y_m", "Z_m", "Radi
 COLUMNS: tuple[str, ...] = (
     *THESIS_COLUMNS,
     "frame", "confirmed", "radius_m", "radius_sigma_m", "method", "circle_radius_m", "circle_pc_radius_m",
-    "sphere_radius_m", "sphere_x_m", "sphere_y_m", "sphere_z_m",
+    "caliper_radius_m", "sphere_radius_m", "sphere_x_m", "sphere_y_m", "sphere_z_m",
     "axis_x", "axis_y", "axis_z", "axis_status", "status",
     "score", "n_points", "inlier_ratio", "cap_angle_deg", "distance_m",
     "gt_id", "gt_radius_m", "gt_visible_fraction", "gt_x_m", "gt_y_m", "gt_z_m", "gt_axis_x", "gt_axis_y", "gt_axis_z",
@@ -104,6 +104,7 @@ def estimate_row(
         "method": apple.method,
         "circle_radius_m": float(apple.circle_radius),
         "circle_pc_radius_m": float(apple.circle_pc_radius),
+        "caliper_radius_m": float(apple.caliper_radius),
         "sphere_radius_m": float(apple.sphere_radius),
         "sphere_x_m": sphere[0], "sphere_y_m": sphere[1], "sphere_z_m": sphere[2],
         "axis_x": axis[0], "axis_y": axis[1], "axis_z": axis[2],

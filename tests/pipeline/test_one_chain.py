@@ -26,8 +26,8 @@ pytestmark = pytest.mark.skipif(not BUNDLED_MODELS, reason="bundled models absen
 FRAMES = 6
 #: Fields of each apple that must agree exactly (thesis columns, every method, axis, status).
 FIELDS = ("X_m", "Y_m", "Z_m", "Radius_cm", "Theta_rad", "radius_m", "radius_sigma_m", "method", "circle_radius_m",
-          "circle_pc_radius_m", "sphere_radius_m", "axis_x", "axis_y", "axis_z", "axis_status", "status", "score",
-          "n_points")
+          "circle_pc_radius_m", "caliper_radius_m", "sphere_radius_m", "axis_x", "axis_y", "axis_z", "axis_status",
+          "status", "score", "n_points")
 
 
 def _json_value(x: Any) -> Any:

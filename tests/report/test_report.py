@@ -30,8 +30,8 @@ def make_run(path: Path, *, seed: int = 0, circle_bias_m: float = -0.002, with_t
     rng = np.random.default_rng(seed)
     radius_gt = rng.uniform(0.03, 0.045, N_APPLES)
     axis_gt = np.tile([0.0, -1.0, 0.0], (N_APPLES, 1))
-    cols: dict[str, list[float]] = {k: [] for k in ("id", "frame", "dist", "vis", "gt", "circle", "pc", "sphere",
-                                                     "rec", "angle", "ax", "ay", "az")}
+    cols: dict[str, list[float]] = {k: [] for k in ("id", "frame", "dist", "vis", "gt", "circle", "pc", "caliper",
+                                                     "sphere", "rec", "angle", "ax", "ay", "az")}
     with ResultsCsvWriter(path) as w:
         for f in range(N_FRAMES):
             rows = []
@@ -43,6 +43,7 @@ def make_run(path: Path, *, seed: int = 0, circle_bias_m: float = -0.002, with_t
                 center = np.array([0.05, -0.02, dist])
                 circle = radius_gt[i] + circle_bias_m / 2 + 0.001 * rng.standard_normal()
                 pc = radius_gt[i] + 0.0006 * rng.standard_normal()
+                caliper = radius_gt[i] - 0.0005 + 0.0005 * rng.standard_normal()
                 sphere = radius_gt[i] + 0.0004 * dist * rng.standard_normal()
                 rec = sphere if vis > 0.5 else pc
                 tilt = math.radians(3.0 + 10.0 * ((i + f) % 5))  # known axis error
@@ -50,15 +51,16 @@ def make_run(path: Path, *, seed: int = 0, circle_bias_m: float = -0.002, with_t
                 row = {"ID": i + 1 + id_offset, "Timestamp": 1000.0 + 0.1 * f, "X_m": center[0], "Y_m": center[1],
                        "Z_m": center[2], "Radius_cm": rec * 100, "Theta_rad": 0.0, "frame": f, "radius_m": rec,
                        "method": "sphere" if vis > 0.5 else "circle_pc", "circle_radius_m": circle,
-                       "circle_pc_radius_m": pc, "sphere_radius_m": sphere, "axis_x": axis[0], "axis_y": axis[1],
-                       "axis_z": axis[2], "axis_status": "stem_and_base", "status": "ok",
+                       "circle_pc_radius_m": pc, "caliper_radius_m": caliper, "sphere_radius_m": sphere,
+                       "axis_x": axis[0], "axis_y": axis[1], "axis_z": axis[2], "axis_status": "stem_and_base",
+                       "status": "ok",
                        "distance_m": float(np.linalg.norm(center))}
                 if with_truth:
                     row.update(gt_id=i + 1, gt_radius_m=radius_gt[i], gt_visible_fraction=vis, gt_x_m=center[0],
                                gt_y_m=center[1], gt_z_m=center[2], gt_axis_x=axis_gt[i, 0],
                                gt_axis_y=axis_gt[i, 1], gt_axis_z=axis_gt[i, 2])
                 rows.append(row)
-                for k, v in zip(cols, (i + 1 + id_offset, f, dist, vis, radius_gt[i], circle, pc, sphere, rec,
+                for k, v in zip(cols, (i + 1 + id_offset, f, dist, vis, radius_gt[i], circle, pc, caliper, sphere, rec,
                                        math.degrees(tilt), *axis), strict=True):
                     cols[k].append(v)
             w.write_frame(rows)
@@ -90,7 +92,8 @@ def test_accuracy_numbers_match_independent_computation(truth_report) -> None:
     assert result.ok
     assert s["has_ground_truth"]
     assert s["input"]["rows"] == k["id"].size
-    errs = {"circle": k["circle"], "circle_pc": k["pc"], "sphere": k["sphere"], "recommended": k["rec"]}
+    errs = {"circle": k["circle"], "circle_pc": k["pc"], "caliper": k["caliper"], "sphere": k["sphere"],
+            "recommended": k["rec"]}
     for key, est in errs.items():
         err = 2000.0 * (est - k["gt"])
         _close(s["accuracy"]["all"][key], _stats(err))
