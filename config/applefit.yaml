@@ -36,6 +36,7 @@ geometry:
   outline_smooth_px: 13        # smooth a detector mask's outline over this many points (odd; its bumps are noise); 0 = off
   leak_cut: true               # outline a detector's mask without the part whose depth lies off the apple's sphere (a neighbour)
   silhouette_fit: enclosing    # the perspective-correct circle's cone: enclosing (the outline's extremes) or least_squares (every silhouette point; masks drawn generously by hand)
+  detector_radius_quantile: 0.9  # a detector's mask: the circle's radius is this quantile of the silhouette points' distances from their least-squares axis (1 = the enclosing circle)
   circle_edge_px: 0.0          # widen the silhouette cone by this many pixels
   assume_stem_up: true         # no visible keypoints: caliper across image-up (apples hang stem-up)
   caliper_edge_px: 0.33        # widen the caliper half-width by this many pixels

@@ -215,7 +215,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
                              f"(a neighbour): outlined without it")
 
     pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px,
-                            silhouette=silhouette, fit=cfg.silhouette_fit, fit_edge_px=fit_edge_px)
+                            silhouette=silhouette, fit=cfg.silhouette_fit, fit_edge_px=fit_edge_px,
+                            radius_quantile=cfg.detector_radius_quantile if approximate else 1.0)
     out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
     sil, sil_name = pc, Method.CIRCLE_PC
     if np.isfinite(pc.radius_m):

@@ -165,7 +165,7 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
                        silhouette: np.ndarray | None = None, min_silhouette_share: float = 0.9,
                        min_silhouette_points: int = 12, min_arc_deg: float = 120.0,
                        full_arc_deg: float = 270.0, fit: str = "enclosing",
-                       fit_edge_px: float = 0.0) -> CircleEstimate:
+                       fit_edge_px: float = 0.0, radius_quantile: float = 1.0) -> CircleEstimate:
     """Sphere tangent to the mask's silhouette cone whose front surface meets the measured depths.
 
     ``points_m`` (N, 3) are the mask's back-projected (outlier-free) points. For a ray at angle
@@ -178,8 +178,11 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
     points); or "least_squares", the cone through the silhouette points in the least-squares
     sense (every point counts, so a bump or a generously drawn stretch of outline moves it
     less, but it reads the mean radius of an elongated silhouette, not its largest).
-    ``fit_edge_px`` widens a fitted cone (the arc fit of a partly hidden apple, or
+    ``fit_edge_px`` widens a least-squares cone (the arc fit of a partly hidden apple, or
     "least_squares") by that many pixels, as ``edge_px`` the enclosing one.
+    ``radius_quantile`` < 1 with "enclosing": the cone around the least-squares axis whose radius
+    is that quantile of the silhouette points' distances from it, a maximum that a few outlying
+    points (a noisy outline's bumps) do not set.
     """
     if fit not in SILHOUETTE_FITS:
         raise InputError(f"fit must be one of {SILHOUETTE_FITS}, got {fit!r}")
@@ -196,6 +199,22 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
         if np.isfinite(fit_alpha) and fit_alpha >= alpha and coverage_deg >= min_arc_deg:
             fitted = _sphere_in_cone(points_m, fit_axis, math.sin(fit_alpha), intrinsics,
                                      radius_px=math.tan(fit_alpha) * intrinsics.fx)
+            fitted.arc_sigma_per_px = sigma
+            return fitted
+    if fit == "enclosing" and radius_quantile < 1.0:
+        own = outline_px if silhouette is None or not silhouette.any() else outline_px[silhouette]
+        fit_axis, fit_alpha, _, sigma = fitted_cone(own, intrinsics, start_px=start_px)
+        if np.isfinite(fit_alpha):
+            # The cone's radius: a high quantile of the points' angles from the fitted axis, not their
+            # largest. Like the extremes (and unlike the mean), it lies on the outline of boundary
+            # pixel centres too: no widening.
+            rays = np.column_stack([(own[:, 0] - intrinsics.cx) / intrinsics.fx,
+                                    (own[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(len(own))])
+            q = rays @ _basis(fit_axis).T
+            tan_r = np.hypot(q[:, 0], q[:, 1]) / q[:, 2]
+            alpha_q = math.atan(float(np.quantile(tan_r, radius_quantile)))
+            fitted = _sphere_in_cone(points_m, fit_axis, math.sin(alpha_q), intrinsics,
+                                     radius_px=math.tan(alpha_q) * intrinsics.fx)
             fitted.arc_sigma_per_px = sigma
             return fitted
     if fit == "least_squares":

@@ -83,6 +83,11 @@ class GeometryConfig:
     # read off its extremes) or "least_squares" (fitted through every silhouette point: for
     # masks drawn generously, by hand; README "The silhouette's circle" says what each measures).
     silhouette_fit: str = "enclosing"
+    # ... and for an approximate (detector's) mask with "enclosing": the cone's radius is this
+    # quantile of the silhouette points' distances from their least-squares axis (1 = the
+    # enclosing cone itself): a detector's outline bumps out here and there, and the enclosing
+    # cone reads its largest bump.
+    detector_radius_quantile: float = 0.9
     # The perspective-correct circle widens the cone by this many pixels: outline pixel
     # centers lie inside the true silhouette.
     circle_edge_px: float = 0.0
@@ -141,6 +146,9 @@ class GeometryConfig:
         if not 0 <= self.caliper_min_gain <= self.caliper_max_gain:
             raise ConfigError(f"geometry caliper gains need 0 <= caliper_min_gain <= caliper_max_gain, "
                               f"got {self.caliper_min_gain}, {self.caliper_max_gain}")
+        if not 0.5 <= self.detector_radius_quantile <= 1.0:
+            raise ConfigError(f"geometry detector_radius_quantile must be in [0.5, 1], "
+                              f"got {self.detector_radius_quantile}")
         if self.silhouette_fit not in SILHOUETTE_FITS:
             raise ConfigError(f"geometry silhouette_fit must be one of {SILHOUETTE_FITS}, got {self.silhouette_fit!r}")
         if self.grabcut_band_px < 0:

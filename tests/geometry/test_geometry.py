@@ -187,6 +187,31 @@ def test_the_least_squares_silhouette_fit_is_not_moved_by_a_generously_drawn_str
         GeometryConfig(silhouette_fit="median")
 
 
+def test_a_quantile_cone_is_not_set_by_a_noisy_outlines_largest_bumps():
+    # A detector's outline bumps out here and there (two spikes of 3 px on a sphere's outline):
+    # the enclosing cone reads the larger, the cone at the 0.9 quantile of the points' distances
+    # from the least-squares axis the outline itself.
+    c, r = np.array([-0.05, 0.03, 0.9]), 0.04
+    mask, pts = _sphere_mask_and_points(c, r)
+    u0, v0 = K.project(c)
+    rpx = K.fx * r / math.sqrt(c @ c - r * r)
+    vv, uu = np.mgrid[0:K.height, 0:K.width]
+    bumpy = mask.copy()
+    for angle in (0.3, 3.0):
+        bu, bv = u0 + (rpx + 1.0) * math.cos(angle), v0 + (rpx + 1.0) * math.sin(angle)
+        bumpy |= np.hypot(uu - bu, vv - bv) <= 2.0
+    start = (float(u0), float(v0))
+    px_m = np.linalg.norm(c) / K.fx
+    enclosing = perspective_circle(mask_outline(bumpy), pts, K, start_px=start)
+    quantile = perspective_circle(mask_outline(bumpy), pts, K, start_px=start, radius_quantile=0.9)
+    clean = perspective_circle(mask_outline(mask), pts, K, start_px=start, radius_quantile=0.9)
+    assert enclosing.radius_m - r > 1.5 * px_m
+    assert abs(quantile.radius_m - r) < 0.3 * px_m
+    assert abs(clean.radius_m - r) < 0.3 * px_m
+    with pytest.raises(ConfigError, match="detector_radius_quantile"):
+        GeometryConfig(detector_radius_quantile=0.3)
+
+
 @pytest.mark.parametrize("center", [(0.03, 0.02, 0.6), (-0.1, 0.05, 1.2)])
 @pytest.mark.parametrize("cut", [0.0, -0.3])
 def test_an_arc_fit_through_pixel_centres_is_widened_onto_the_outline(center, cut):
