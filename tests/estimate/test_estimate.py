@@ -433,3 +433,26 @@ def test_grabcut_option_leaves_a_mask_that_is_too_narrow_to_the_refinement() -> 
     assert option.radius == plain.radius
     assert option.outline_shift_px == plain.outline_shift_px
     assert 2000 * abs(option.radius - radius) <= 1.5, option.method_reason
+
+
+def test_a_detectors_mask_is_sized_without_its_largest_bumps_and_an_exact_one_by_its_extremes() -> None:
+    """An 80 mm apple at 0.9 m whose detector mask bulges 4 px out in two places (a stretch drawn over the
+    background): the enclosing cone reads the bulges, the default 0.9 quantile cone the apple. A mask
+    declared exact keeps the enclosing cone, whatever the quantile."""
+    from applefit.synth.analytic import sphere_photo
+
+    center, radius = np.array([0.031, -0.017, 0.9]), 0.04
+    rgb, depth, visible, _ = sphere_photo(K, center, radius)
+    u0, v0 = K.project(center)
+    rpx = K.fx * radius / math.sqrt(center @ center - radius**2)
+    vv, uu = np.mgrid[0:K.height, 0:K.width]
+    bumpy = visible.copy()
+    for angle in (0.3, 3.0):
+        bumpy |= np.hypot(uu - u0 - (rpx + 1.0) * math.cos(angle), vv - v0 - (rpx + 1.0) * math.sin(angle)) <= 3.0
+    (default,) = estimate_apples(depth, K, [bumpy], rgb=rgb, mask_edge_sigma_px=3.0)
+    (enclosing,) = estimate_apples(depth, K, [bumpy], rgb=rgb, mask_edge_sigma_px=3.0, detector_radius_quantile=1.0)
+    assert 2000 * (enclosing.circle_pc_radius - radius) > 3.0
+    assert 2000 * abs(default.circle_pc_radius - radius) < 1.5
+    (exact,) = estimate_apples(depth, K, [bumpy], rgb=rgb)
+    (exact_q1,) = estimate_apples(depth, K, [bumpy], rgb=rgb, detector_radius_quantile=1.0)
+    assert exact.circle_pc_radius == exact_q1.circle_pc_radius
