@@ -116,6 +116,14 @@ def tangent_cone(outline_px: np.ndarray, intrinsics: CameraIntrinsics, *, start_
     return axis, _widened(math.atan(tan_a), axis, edge_px, k)
 
 
+def _off_the_image_border(points_px: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """The outline points not on the image's edge pixels: where the image cuts an apple, its outline is the cut."""
+    u, v = points_px[:, 0], points_px[:, 1]
+    inside = (u > 0.5) & (u < intrinsics.width - 1.5) & (v > 0.5) & (v < intrinsics.height - 1.5)
+    kept: np.ndarray = points_px[inside]
+    return kept
+
+
 def _widened(alpha: float, axis: np.ndarray, edge_px: float, intrinsics: CameraIntrinsics) -> float:
     """Cone half-angle ``alpha`` widened by ``edge_px`` pixels of the real camera."""
     if not edge_px:
@@ -160,6 +168,11 @@ def fitted_cone(silhouette_px: np.ndarray, intrinsics: CameraIntrinsics, *, star
     return axis, math.atan(tan_a), coverage_deg, math.sqrt(max(float(cov[2, 2]), 0.0))
 
 
+#: The shortest arc (degrees around its centre) a least-squares or quantile cone is fitted to: a shorter
+#: one (a sliver at the image's edge) does not pin a circle down, and the enclosing cone is taken.
+MIN_FIT_ARC_DEG = 60.0
+
+
 def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics: CameraIntrinsics, *,
                        start_px: tuple[float, float], edge_px: float = 0.0,
                        silhouette: np.ndarray | None = None, min_silhouette_share: float = 0.9,
@@ -201,10 +214,12 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
                                      radius_px=math.tan(fit_alpha) * intrinsics.fx)
             fitted.arc_sigma_per_px = sigma
             return fitted
+    # The silhouette points a fitted cone goes through (a partly hidden apple's own, none on the image's edge).
+    labelled = silhouette is not None and bool(silhouette.any())
+    own = _off_the_image_border(outline_px[silhouette] if labelled else outline_px, intrinsics)
     if fit == "enclosing" and radius_quantile < 1.0:
-        own = outline_px if silhouette is None or not silhouette.any() else outline_px[silhouette]
-        fit_axis, fit_alpha, _, sigma = fitted_cone(own, intrinsics, start_px=start_px)
-        if np.isfinite(fit_alpha):
+        fit_axis, fit_alpha, coverage_deg, sigma = fitted_cone(own, intrinsics, start_px=start_px)
+        if len(own) >= min_silhouette_points and np.isfinite(fit_alpha) and coverage_deg >= MIN_FIT_ARC_DEG:
             # The cone's radius: a high quantile of the points' angles from the fitted axis, not their
             # largest. Like the extremes (and unlike the mean), it lies on the outline of boundary
             # pixel centres too: no widening.
@@ -218,10 +233,9 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
             fitted.arc_sigma_per_px = sigma
             return fitted
     if fit == "least_squares":
-        own = outline_px if silhouette is None or not silhouette.any() else outline_px[silhouette]
-        fit_axis, fit_alpha, _, sigma = fitted_cone(own, intrinsics, start_px=start_px)
+        fit_axis, fit_alpha, coverage_deg, sigma = fitted_cone(own, intrinsics, start_px=start_px)
         fit_alpha = _widened(fit_alpha, fit_axis, fit_edge_px, intrinsics)
-        if np.isfinite(fit_alpha):
+        if len(own) >= min_silhouette_points and np.isfinite(fit_alpha) and coverage_deg >= MIN_FIT_ARC_DEG:
             fitted = _sphere_in_cone(points_m, fit_axis, math.sin(fit_alpha), intrinsics,
                                      radius_px=math.tan(fit_alpha) * intrinsics.fx)
             fitted.arc_sigma_per_px = sigma

@@ -212,6 +212,17 @@ def test_a_quantile_cone_is_not_set_by_a_noisy_outlines_largest_bumps():
         GeometryConfig(detector_radius_quantile=0.3)
 
 
+def test_a_quantile_cone_leaves_out_the_image_border_that_cuts_an_apple():
+    # An apple whose centre lies 10 px inside the image's left edge: the outline runs along that
+    # edge, which is the image's cut, not the apple's outline.
+    r, z0 = 0.04, 0.9
+    c = np.array([(10.0 - K.cx) * z0 / K.fx, 0.01, z0])
+    mask, pts = _sphere_mask_and_points(c, r)
+    u0, v0 = K.project(c)
+    cone = perspective_circle(mask_outline(mask), pts, K, start_px=(float(u0), float(v0)), radius_quantile=0.9)
+    assert abs(cone.radius_m - r) < 0.3 * np.linalg.norm(c) / K.fx
+
+
 @pytest.mark.parametrize("center", [(0.03, 0.02, 0.6), (-0.1, 0.05, 1.2)])
 @pytest.mark.parametrize("cut", [0.0, -0.3])
 def test_an_arc_fit_through_pixel_centres_is_widened_onto_the_outline(center, cut):
