@@ -210,37 +210,33 @@ def perspective_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics:
         fit_axis, fit_alpha, coverage_deg, sigma = fitted_cone(outline_px[silhouette], intrinsics, start_px=start_px)
         fit_alpha = _widened(fit_alpha, fit_axis, fit_edge_px, intrinsics)
         if np.isfinite(fit_alpha) and fit_alpha >= alpha and coverage_deg >= min_arc_deg:
-            fitted = _sphere_in_cone(points_m, fit_axis, math.sin(fit_alpha), intrinsics,
-                                     radius_px=math.tan(fit_alpha) * intrinsics.fx)
-            fitted.arc_sigma_per_px = sigma
-            return fitted
-    # The silhouette points a fitted cone goes through (a partly hidden apple's own, none on the image's edge).
-    labelled = silhouette is not None and bool(silhouette.any())
-    own = _off_the_image_border(outline_px[silhouette] if labelled else outline_px, intrinsics)
-    if fit == "enclosing" and radius_quantile < 1.0:
+            return _sphere_in_fitted_cone(points_m, fit_axis, fit_alpha, sigma, intrinsics)
+    if fit == "least_squares" or radius_quantile < 1.0:
+        # The silhouette points a fitted cone goes through (a partly hidden apple's own, none on the image's edge).
+        labelled = silhouette is not None and bool(silhouette.any())
+        own = _off_the_image_border(outline_px[silhouette] if labelled else outline_px, intrinsics)
         fit_axis, fit_alpha, coverage_deg, sigma = fitted_cone(own, intrinsics, start_px=start_px)
         if len(own) >= min_silhouette_points and np.isfinite(fit_alpha) and coverage_deg >= MIN_FIT_ARC_DEG:
-            # The cone's radius: a high quantile of the points' angles from the fitted axis, not their
-            # largest. Like the extremes (and unlike the mean), it lies on the outline of boundary
-            # pixel centres too: no widening.
-            rays = np.column_stack([(own[:, 0] - intrinsics.cx) / intrinsics.fx,
-                                    (own[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(len(own))])
-            q = rays @ _basis(fit_axis).T
-            tan_r = np.hypot(q[:, 0], q[:, 1]) / q[:, 2]
-            alpha_q = math.atan(float(np.quantile(tan_r, radius_quantile)))
-            fitted = _sphere_in_cone(points_m, fit_axis, math.sin(alpha_q), intrinsics,
-                                     radius_px=math.tan(alpha_q) * intrinsics.fx)
-            fitted.arc_sigma_per_px = sigma
-            return fitted
-    if fit == "least_squares":
-        fit_axis, fit_alpha, coverage_deg, sigma = fitted_cone(own, intrinsics, start_px=start_px)
-        fit_alpha = _widened(fit_alpha, fit_axis, fit_edge_px, intrinsics)
-        if len(own) >= min_silhouette_points and np.isfinite(fit_alpha) and coverage_deg >= MIN_FIT_ARC_DEG:
-            fitted = _sphere_in_cone(points_m, fit_axis, math.sin(fit_alpha), intrinsics,
-                                     radius_px=math.tan(fit_alpha) * intrinsics.fx)
-            fitted.arc_sigma_per_px = sigma
-            return fitted
+            if fit == "least_squares":
+                fit_alpha = _widened(fit_alpha, fit_axis, fit_edge_px, intrinsics)
+            else:
+                # The cone's radius: a high quantile of the points' angles from the fitted axis, not
+                # their largest. Like the extremes (and unlike the mean), it lies on the outline of
+                # boundary pixel centres too: no widening.
+                rays = np.column_stack([(own[:, 0] - intrinsics.cx) / intrinsics.fx,
+                                        (own[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(len(own))])
+                q = rays @ _basis(fit_axis).T
+                fit_alpha = math.atan(float(np.quantile(np.hypot(q[:, 0], q[:, 1]) / q[:, 2], radius_quantile)))
+            return _sphere_in_fitted_cone(points_m, fit_axis, fit_alpha, sigma, intrinsics)
     return _sphere_in_cone(points_m, axis, math.sin(alpha), intrinsics, radius_px=math.tan(alpha) * intrinsics.fx)
+
+
+def _sphere_in_fitted_cone(points_m: np.ndarray, axis: np.ndarray, alpha: float, arc_sigma_per_px: float,
+                           intrinsics: CameraIntrinsics) -> CircleEstimate:
+    """:func:`_sphere_in_cone` for a cone fitted to silhouette points, with the fit's radius 1-sigma per pixel."""
+    fitted = _sphere_in_cone(points_m, axis, math.sin(alpha), intrinsics, radius_px=math.tan(alpha) * intrinsics.fx)
+    fitted.arc_sigma_per_px = arc_sigma_per_px
+    return fitted
 
 
 def _arc_coverage_deg(points_px: np.ndarray, center_px: tuple[float, float]) -> float:
