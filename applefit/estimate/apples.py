@@ -217,6 +217,15 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px,
                             silhouette=silhouette, fit=cfg.silhouette_fit, fit_edge_px=fit_edge_px,
                             radius_quantile=cfg.detector_radius_quantile if approximate else 1.0)
+    if pc.radius_m > cfg.radius_max_m:
+        # Wider than the radius prior allows any apple: a cone fitted through the silhouette points
+        # extrapolated a short or misread arc. The enclosing cone of the outline, what the mask
+        # itself shows, is kept when it is narrower.
+        patch = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px)
+        if patch.radius_m < pc.radius_m:
+            notes.append(f"circle fitted through the silhouette {2e3 * pc.radius_m:.0f} mm, wider than the "
+                         f"prior's {2e3 * cfg.radius_max_m:.0f} mm: the outline's enclosing circle kept")
+            pc = patch
     out.circle_pc_center, out.circle_pc_radius = pc.center, pc.radius_m
     sil, sil_name = pc, Method.CIRCLE_PC
     if np.isfinite(pc.radius_m):

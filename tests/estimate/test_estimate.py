@@ -456,3 +456,21 @@ def test_a_detectors_mask_is_sized_without_its_largest_bumps_and_an_exact_one_by
     (exact,) = estimate_apples(depth, K, [bumpy], rgb=rgb)
     (exact_q1,) = estimate_apples(depth, K, [bumpy], rgb=rgb, detector_radius_quantile=1.0)
     assert exact.circle_pc_radius == exact_q1.circle_pc_radius
+
+
+def test_a_silhouette_circle_wider_than_the_radius_prior_falls_back_to_the_outlines_enclosing_circle() -> None:
+    """An 80 mm apple at 0.6 m, more than half hidden by a leaf, with a radius prior that ends below it
+    (35 mm): the arc fit through its silhouette is wider than any apple the prior allows, so the visible
+    outline's enclosing circle is kept (the same as without occlusion labels) and the reason says so."""
+    from applefit.synth.analytic import sphere_photo
+
+    center, radius = np.array([0.031, -0.017, 0.6]), 0.04
+    _, v0 = K.project(center)
+    rgb, depth, visible, _ = sphere_photo(K, center, radius, occluder_below_v=float(v0) - 10.0)
+    (arc,) = estimate_apples(depth, K, [visible], rgb=rgb)
+    assert 2000 * abs(arc.circle_pc_radius - radius) <= 2.0
+    assert "wider than the prior" not in arc.method_reason
+    (bounded,) = estimate_apples(depth, K, [visible], rgb=rgb, radius_max_m=0.035)
+    (patch,) = estimate_apples(depth, K, [visible], rgb=rgb, radius_max_m=0.035, occlusion_aware=False)
+    assert "wider than the prior's 70 mm" in bounded.method_reason
+    assert bounded.circle_pc_radius == patch.circle_pc_radius < arc.circle_pc_radius - 0.002
