@@ -19,7 +19,11 @@ picked once. Per frame:
    round, to the tracks the others left unmatched, and never start a track: an apple whose
    score dips for a few frames (half hidden, in shade) keeps its track, while a low-scoring
    leaf does not become one (ByteTrack's two rounds: Zhang et al., "ByteTrack: Multi-Object
-   Tracking by Associating Every Detection Box", ECCV 2022).
+   Tracking by Associating Every Detection Box", ECCV 2022). A pair matched by the mask alone
+   does not move the track's 3D center (a depth glitch), unless the track's previous match was
+   mask-only too and the two detections' centers agree (moved with the scene): then the track's
+   own center is the wrong one (its first detection's center was pulled off by a neighbour), and
+   it takes the detection's.
 3. **Survival.** A track survives ``max_missed`` frames without a match; a confirmed track
    whose predicted box center is still inside the image survives ``max_missed_in_view``, so an
    apple hidden behind a leaf for a while keeps its ID, while short false detections and
@@ -131,6 +135,8 @@ class Track:
     confirmed: bool = False
     #: Box-center velocity in pixels/s (to tell whether a lost track is still in view).
     pixel_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    #: Center of the detection of the last frame when the mask alone matched it (NaN otherwise), m.
+    off_center: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
 
 def _box(mask: np.ndarray) -> Box:
@@ -276,8 +282,12 @@ class AppleTracker:
                         continue
                     t = self.tracks[i]
                     # A match made by the mask alone (no center, or one far off the prediction: a depth
-                    # glitch) does not move the 3D state: the track coasts along its prediction.
-                    center = centers[j] if near[i, j] else pred[i]
+                    # glitch) does not move the 3D state: the track coasts along its prediction. Unless the
+                    # last frame's match was one too and its detection's center, moved with the scene,
+                    # meets this one: two frames agree, so the track's own center was the wrong one (it
+                    # began on a detection whose center a neighbour pulled away).
+                    center = centers[j] if near[i, j] or self._reanchors(t, centers[j], stamp_ns) else pred[i]
+                    t.off_center = np.full(3, np.nan) if near[i, j] else centers[j].copy()
                     self._update_track(t, stamp_ns, center, bool(near[i, j]), masks[j], boxes[j], float(radii[j]))
                     self._add_evidence(t, float(scores[j]), float(evidence[j]))
                     ids[j] = t.track_id
@@ -328,6 +338,14 @@ class AppleTracker:
         cost = cfg.center_weight * dist_term + cfg.mask_weight * (1.0 - iou)
         cost = np.where(allowed, cost, 1e6)
         return allowed, near, cost, pred
+
+    def _reanchors(self, t: Track, center: np.ndarray, stamp_ns: int) -> bool:
+        """Whether a mask-only match at ``center`` agrees with the track's last one (see _assign)."""
+        if not (np.all(np.isfinite(t.off_center)) and np.all(np.isfinite(center))):
+            return False
+        vel = t.velocity if self._scene_velocity is None else self._scene_velocity
+        moved = t.off_center + vel * ((stamp_ns - t.last_stamp_ns) * 1e-9)
+        return bool(np.linalg.norm(moved - center) <= self.config.gate_m)
 
     def _allowed_missed(self, t: Track, stamp_ns: int, shape: tuple[int, ...] | None) -> int:
         """How many missed frames this track may have: longer for a confirmed apple still in view."""

@@ -215,6 +215,33 @@ def test_a_depth_glitch_matched_by_the_mask_does_not_derail_the_track():
     assert len(seen) == 1
 
 
+def test_a_track_born_on_a_wrong_center_takes_the_apples_after_two_agreeing_mask_matches():
+    """An apple comes into view (frame 4) while two others give the scene's motion. Its first detection's
+    center is 8 cm off (a neighbour pulled it); from then on its centers are right, so only its mask
+    matches the track. Two such frames agree: the track takes the apple's center, and a leaf that turns up
+    later where the wrong center would be does not take the apple's ID."""
+    tracker = AppleTracker()
+    offset = np.array([0.0, -0.05, 0.06])  # 7.8 cm: outside the 6 cm gate
+    apple_ids, leaf_ids = set(), set()
+    for t in range(20):
+        others = [_apple_at(t, u0=150.0, v=20.0), _apple_at(t, u0=100.0, v=100.0, z=0.9)]
+        centers, masks = [o[0][0] for o in others], [o[1][0] for o in others]
+        if t >= 4:
+            c, m = _apple_at(t, u0=140.0)
+            centers.append(c[0] + offset if t == 4 else c[0])
+            masks.append(m[0])
+        if t >= 8:
+            centers.append(c[0] + offset)
+            masks.append(disc(140 - 3 * t, 33, 8))  # above the apple, not overlapping it
+        ids = tracker.update(t * 33_000_000, np.array(centers), np.array(masks), radii=[0.04] * len(centers))
+        if t >= 4:
+            apple_ids.add(ids[2])
+        if t >= 8:
+            leaf_ids.add(ids[3])
+    assert len(apple_ids) == 1
+    assert not apple_ids & leaf_ids
+
+
 def _apple_at(t: int, u0: float = 120.0, v: float = 60.0, z: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
     u = u0 - 3 * t
     return np.array([[(u - W / 2) * z / 100, (v - H / 2) * z / 100, z]]), disc(u, v, 9)[None]
