@@ -266,10 +266,13 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     expected = expected_at(sil) if sphere is not None and sphere.ok and np.isfinite(sil.radius_m) else math.nan
     if out.touches_border and np.isfinite(pc.radius_m):
         # A mask cut by the image border has a truncated silhouette: the caliper is meaningless and
-        # the circle may have lost up to the depth of the cut (how far its circle leaves the image).
+        # the enclosing circle may have lost up to the depth of the cut (how far its circle leaves the
+        # image). A cone fitted through the silhouette points off the image's edge is not bounded by
+        # the cut: its own arc sigma says how well the visible arc pins it down.
         cu, cv_, crad = out.circle_px
         inside = min(cu + 0.5, k.width - 0.5 - cu, cv_ + 0.5, k.height - 0.5 - cv_)
-        cut_m = max(crad - inside, 0.0) * float(np.linalg.norm(pc.center)) / k.fx
+        fitted = np.isfinite(pc.arc_sigma_per_px)
+        cut_m = 0.0 if fitted else max(crad - inside, 0.0) * float(np.linalg.norm(pc.center)) / k.fx
         sil, sil_name = pc, Method.CIRCLE_PC
         sil_sigma = math.hypot(silhouette_sigma(pc, fill=1.0, n_eff=n_eff, cfg=cfg, focal_px=k.fx,
                                                 edge_support=support), cut_m)

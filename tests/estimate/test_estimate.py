@@ -474,3 +474,22 @@ def test_a_silhouette_circle_wider_than_the_radius_prior_falls_back_to_the_outli
     (patch,) = estimate_apples(depth, K, [visible], rgb=rgb, radius_max_m=0.035, occlusion_aware=False)
     assert "wider than the prior's 70 mm" in bounded.method_reason
     assert bounded.circle_pc_radius == patch.circle_pc_radius < arc.circle_pc_radius - 0.002
+
+
+def test_an_apple_cut_beyond_its_middle_by_the_image_border_is_sized_by_its_arc_with_the_arcs_sigma() -> None:
+    """An 80 mm apple at 0.6 m whose center lies 18 px left of the image: the enclosing circle of what is left
+    is short by more than 5 mm, the circle fitted through the silhouette off the image's edge is right, and its
+    1-sigma is the arc fit's (a few mm), not the depth of the cut (which the enclosing circle may have lost)."""
+    from applefit.synth.analytic import sphere_photo
+
+    center, radius = np.array([-0.33, 0.02, 0.6]), 0.04
+    assert K.project(center)[0] < -10.0
+    rgb, depth, visible, _ = sphere_photo(K, center, radius)
+    (arc,) = estimate_apples(depth, K, [visible], rgb=rgb)
+    (patch,) = estimate_apples(depth, K, [visible], rgb=rgb, occlusion_aware=False)
+    assert arc.touches_border
+    assert arc.status == "touches_border"
+    assert 2000 * abs(arc.circle_pc_radius - radius) <= 0.5
+    assert 2000 * (patch.circle_pc_radius - radius) < -5.0
+    assert 1000 * arc.radius_sigma < 3.0 < 1000 * patch.radius_sigma
+    assert 2000 * abs(arc.radius - radius) <= 0.5
