@@ -3,7 +3,7 @@
 
 geometry:
   # applefit.geometry.GeometryConfig: estimate_apples (sphere fit, circle methods, cross-check)
-  radius_min_m: 0.020          # radius prior of an apple, metres (the sphere fit never leaves it)
+  radius_min_m: 0.020          # radius prior of an apple, metres (no estimate but the thesis circle leaves it)
   radius_max_m: 0.060
   min_mask_px: 20              # smaller masks get status "tiny_mask"
   min_points: 30               # fewer valid depth points: "too_few_points" (no sphere fit)

@@ -15,6 +15,36 @@ from applefit.results import AppleEstimate, Method, SphereStatus
 
 def recommend(out: AppleEstimate, sphere: SphereFit | None, sil: CircleEstimate, sil_name: Method,
               sil_sigma: float, cfg: GeometryConfig, expected: float) -> None:
+    """:func:`weigh` the two, then keep the result inside the radius prior (:func:`within_prior`)."""
+    weigh(out, sphere, sil, sil_name, sil_sigma, cfg, expected)
+    within_prior(out, cfg)
+
+
+def within_prior(out: AppleEstimate, cfg: GeometryConfig) -> None:
+    """Move a recommended radius outside [radius_min_m, radius_max_m] onto the nearer bound.
+
+    The sphere fit never leaves the prior, but a silhouette estimate can: the visible patch of an
+    apple that is mostly hidden is smaller than any apple, a mask drawn over two is wider. The
+    center moves along its ray by the same amount (the surface the camera saw stays where it was),
+    and the 1-sigma grows by the move: such a frame says little about the apple's size.
+    """
+    r = out.radius
+    if not np.isfinite(r):
+        return
+    bounded = min(max(r, cfg.radius_min_m), cfg.radius_max_m)
+    if bounded == r:
+        return
+    norm = float(np.linalg.norm(out.center))
+    if norm > 0:
+        out.center = out.center * (1.0 + (bounded - r) / norm)
+    out.radius = bounded
+    out.radius_sigma = math.hypot(out.radius_sigma, bounded - r) if np.isfinite(out.radius_sigma) else abs(bounded - r)
+    out.method_reason += (f"; {r * 1e3:.1f} mm is outside the radius prior "
+                          f"{cfg.radius_min_m * 1e3:.0f}-{cfg.radius_max_m * 1e3:.0f} mm: held at its bound")
+
+
+def weigh(out: AppleEstimate, sphere: SphereFit | None, sil: CircleEstimate, sil_name: Method,
+          sil_sigma: float, cfg: GeometryConfig, expected: float) -> None:
     """Inverse-variance weighting of the sphere fit and the silhouette estimate (caliper or circle).
 
     Sets ``out``'s recommended center, radius, radius_sigma, method and method_reason (and

@@ -16,7 +16,8 @@ SILHOUETTE_FITS = ("enclosing", "least_squares")
 class GeometryConfig:
     """Defaults of :func:`applefit.estimate_apples`; every field can be passed as a keyword option."""
 
-    # Radius prior of an apple (metres); the sphere fit never leaves it.
+    # Radius prior of an apple (metres): the sphere fit and the recommended estimate never leave it
+    # (the thesis circle and the other silhouette estimates are reported as measured).
     radius_min_m: float = 0.020
     radius_max_m: float = 0.060
     # Mask / point count limits below which an apple gets a status instead of a value.

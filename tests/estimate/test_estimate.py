@@ -254,10 +254,31 @@ def test_options_reach_the_fit():
     (e,) = estimate_apples(depth, K, [mask], radius_max_m=0.035)
     assert e.sphere_status == "radius_at_max"
     assert e.sphere_radius == pytest.approx(0.035)
-    # a sphere held at the bound is a constraint, not a measurement: the silhouette decides
+    # a sphere held at the bound is a constraint, not a measurement: the silhouette decides ...
     assert e.method == "circle_pc"
     assert "outside the prior" in e.method_reason
-    assert e.radius == pytest.approx(0.04, abs=5e-4)
+    assert e.circle_pc_radius == pytest.approx(0.04, abs=5e-4)
+    # ... and the recommendation, like every estimate but the thesis circle, stays inside the prior
+    assert e.radius == pytest.approx(0.035)
+    assert "outside the radius prior 20-35 mm: held at its bound" in e.method_reason
+
+
+def test_an_estimate_smaller_than_the_radius_prior_is_held_at_its_bound_with_a_wider_sigma():
+    """A 30 mm fruitlet at 0.5 m under the default prior (20-60 mm radius): the silhouette reads 15 mm, the
+    recommendation is held at 20 mm, its center moved 5 mm back along the ray and its 1-sigma grown by the
+    5 mm; a user who measures fruitlets lowers radius_min_m and gets the fruitlet."""
+    center = np.array([0.02, -0.01, 0.5])
+    depth, mask = scene(center, 0.015)
+    (held,) = estimate_apples(depth, K, [mask])
+    (free,) = estimate_apples(depth, K, [mask], radius_min_m=0.01)
+    assert free.radius == pytest.approx(0.015, abs=3e-4)
+    assert held.radius == pytest.approx(0.020)
+    assert held.circle_pc_radius == pytest.approx(0.015, abs=3e-4)
+    assert held.radius_sigma >= 0.005 > free.radius_sigma
+    assert "held at its bound" in held.method_reason
+    ray = center / np.linalg.norm(center)
+    assert np.linalg.norm(held.center - center) == pytest.approx(0.005, abs=5e-4)
+    assert (held.center - center) @ ray == pytest.approx(0.005, abs=5e-4)
 
 
 def _spheroid_depth(center, axis, across_m, along_m):
