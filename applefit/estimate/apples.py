@@ -217,9 +217,9 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     pc = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px,
                             silhouette=silhouette, fit=cfg.silhouette_fit, fit_edge_px=fit_edge_px,
                             radius_quantile=cfg.detector_radius_quantile if approximate else 1.0)
-    if pc.radius_m > cfg.radius_max_m:
-        # Wider than the radius prior allows any apple: a cone fitted through the silhouette points
-        # extrapolated a short or misread arc. The enclosing cone of the outline, what the mask
+    if pc.radius_m > cfg.radius_max_m and np.isfinite(pc.arc_sigma_per_px):
+        # A cone fitted through the silhouette points, wider than the radius prior allows any apple:
+        # it extrapolated a short or misread arc. The enclosing cone of the outline, what the mask
         # itself shows, is kept when it is narrower.
         patch = perspective_circle(outline, pts, k, start_px=out.circle_px[:2], edge_px=circle_edge_px)
         if patch.radius_m < pc.radius_m:

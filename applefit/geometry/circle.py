@@ -113,7 +113,7 @@ def tangent_cone(outline_px: np.ndarray, intrinsics: CameraIntrinsics, *, start_
         axis = rot.T @ np.array([gx / scale, gy / scale, 1.0])
         axis /= np.linalg.norm(axis)
         tan_a = rho / scale
-    return axis, _widened(math.atan(tan_a), axis, edge_px, k)
+    return axis, math.atan(_widened_tan(tan_a, axis, edge_px, k))
 
 
 def _off_the_image_border(points_px: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
@@ -128,9 +128,14 @@ def _widened(alpha: float, axis: np.ndarray, edge_px: float, intrinsics: CameraI
     """Cone half-angle ``alpha`` widened by ``edge_px`` pixels of the real camera."""
     if not edge_px:
         return alpha
+    return math.atan(_widened_tan(math.tan(alpha), axis, edge_px, intrinsics))
+
+
+def _widened_tan(tan_a: float, axis: np.ndarray, edge_px: float, intrinsics: CameraIntrinsics) -> float:
+    """:func:`_widened` for tan(half-angle), the unit of the virtual camera looking along ``axis``."""
     # A pixel at the cone axis subtends 1/f; farther off-axis it subtends less of the cone (cos^2).
     cos_off = float(axis[2])
-    return math.atan(math.tan(alpha) + edge_px / intrinsics.fx * cos_off * cos_off)
+    return tan_a + edge_px / intrinsics.fx * cos_off * cos_off
 
 
 def fitted_cone(silhouette_px: np.ndarray, intrinsics: CameraIntrinsics, *, start_px: tuple[float, float],
@@ -299,7 +304,6 @@ def caliper_circle(outline_px: np.ndarray, points_m: np.ndarray, intrinsics: Cam
     half = max(float(proj.max()), float(-proj.min()), 0.0)
     # The extreme pixel center along a fixed direction lies on average half a pixel inside the
     # silhouette (the enclosing circle, a maximum over all directions, does not lose that).
-    cos_off = float(cone_axis[2])
-    half += edge_px / k.fx * cos_off * cos_off
+    half = _widened_tan(half, cone_axis, edge_px, k)
     axis = np.asarray(cone_axis, float)
     return _sphere_in_cone(points_m, axis, half / math.sqrt(1.0 + half * half), intrinsics, radius_px=half * k.fx)
