@@ -160,6 +160,18 @@ class SourceResult:
         return [v for v in self.views if v.obj.is_sphere]
 
 
+#: The reference spheres are measured with the radius prior (``radius_max_m``) widened to this many times
+#: the largest sphere's radius where the apples' prior is narrower: the recommended estimate is held inside
+#: the prior, and a 120 mm sphere, at the bound of the default 60 mm, would read the bound, not a measurement.
+SPHERE_PRIOR_MARGIN = 1.25
+
+
+def sphere_config(cfg: GeometryConfig, frames: Sequence[AkFruitFrame]) -> GeometryConfig:
+    """``cfg`` with a radius prior wide enough for the frames' reference spheres (:data:`SPHERE_PRIOR_MARGIN`)."""
+    radius_m = max((o.diameter_mm for f in frames for o in f.spheres), default=0.0) * 0.5e-3 * SPHERE_PRIOR_MARGIN
+    return cfg if radius_m <= cfg.radius_max_m else dataclasses.replace(cfg, radius_max_m=radius_m)
+
+
 def _median_depth_m(frame: AkFruitFrame, mask: np.ndarray) -> float:
     z = frame.depth_mm[mask]
     z = z[z > 0]
@@ -171,18 +183,22 @@ def _views(frame_index: int, frame: AkFruitFrame) -> list[View]:
 
 
 def measure_hand(frames: Sequence[AkFruitFrame], cfg: GeometryConfig) -> SourceResult:
-    """The geometry on the hand-drawn masks."""
+    """The geometry on the hand-drawn masks (the spheres' with :func:`sphere_config`)."""
     from applefit.estimate import estimate_apples
 
     result = SourceResult("hand")
+    wide = sphere_config(cfg, frames)
     for index, frame in enumerate(frames):
         t0 = time.perf_counter()
         est = estimate_apples(frame.depth_mm, frame.intrinsics, frame.masks(), keypoints=None, depth_scale=0.001,
                               rgb=frame.rgb, config=cfg)
         result.time_s += time.perf_counter() - t0
+        est_wide = est if wide is cfg else estimate_apples(frame.depth_mm, frame.intrinsics, frame.masks(),
+                                                           keypoints=None, depth_scale=0.001, rgb=frame.rgb,
+                                                           config=wide)
         views = _views(index, frame)
-        for view, e in zip(views, est, strict=True):
-            view.est, view.iou, view.score = e, 1.0, 1.0
+        for view, e, w in zip(views, est, est_wide, strict=True):
+            view.est, view.iou, view.score = (w if view.obj.is_sphere else e), 1.0, 1.0
         result.views.extend(views)
         result.detections += len(est)
     return result
@@ -190,12 +206,17 @@ def measure_hand(frames: Sequence[AkFruitFrame], cfg: GeometryConfig) -> SourceR
 
 def measure_model(frames: Sequence[AkFruitFrame], config: Path | None, noise: str, *,
                   min_iou: float) -> SourceResult:
-    """The whole chain with the bundled models; each hand mask paired with a detection or none."""
+    """The whole chain with the bundled models; each hand mask paired with a detection or none.
+
+    A detection paired with a reference sphere is measured again with :func:`sphere_config`.
+    """
+    from applefit.estimate import estimate_apples
     from applefit.pipeline import Pipeline, RGBDFrame, match_truth
 
     pipeline = Pipeline.from_config(config)
     # The pipeline keeps its detector's mask outline error; only the depth noise changes.
     pipeline.geometry, _ = noise_setting(pipeline.geometry, noise)
+    wide = sphere_config(pipeline.geometry, frames)
     result = SourceResult("model", min_iou=float(min_iou))
     for index, frame in enumerate(frames):
         t0 = time.perf_counter()
@@ -210,6 +231,10 @@ def measure_model(frames: Sequence[AkFruitFrame], config: Path | None, noise: st
         views = _views(index, frame)
         for (i, j), iou in zip(hit, ious, strict=True):
             views[i].est, views[i].iou, views[i].score = found.apples[j], float(iou), float(found.scores[j])
+            if views[i].obj.is_sphere and wide is not pipeline.geometry:
+                (views[i].est,) = estimate_apples(frame.depth_mm, frame.intrinsics, found.masks[j:j + 1],
+                                                  keypoints=found.keypoints[j:j + 1], depth_scale=0.001,
+                                                  rgb=frame.rgb, config=wide)
         result.views.extend(views)
     return result
 

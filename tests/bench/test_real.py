@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from applefit.bench import akfruit
-from applefit.bench.real import AZURE_KINECT_NOISE, measure_hand, noise_setting
+from applefit.bench.real import AZURE_KINECT_NOISE, measure_hand, noise_setting, sphere_config
 from applefit.cli import main
 from applefit.errors import InputError
 from applefit.geometry.config import GeometryConfig
@@ -202,6 +202,19 @@ def test_hand_mask_geometry(frames: list[akfruit.AkFruitFrame]) -> None:
         if v.obj.diameter_mm == 120.0:
             # The big sphere's outline is 60-90 px across at this range: a loose 10 % is physical scale.
             assert abs(v.diameter_mm("radius") / 120.0 - 1) < 0.10, v.frame_name
+
+
+def test_the_big_sphere_is_measured_not_held_at_the_apples_radius_prior(frames: list[akfruit.AkFruitFrame]) -> None:
+    cfg, _ = noise_setting(GeometryConfig(radius_max_m=0.06), "azure-kinect")
+    # 60 mm is the apples' upper radius: the 120 mm sphere sits on it, so the bench widens it for the spheres.
+    assert sphere_config(cfg, frames).radius_max_m > 0.06
+    assert sphere_config(cfg, frames[:0]) is cfg
+    result = measure_hand(frames, cfg)
+    held = [v for v in result.spheres if v.est is None or "held at its bound" in v.est.method_reason]
+    assert not held, [v.frame_name for v in held]
+    big = [v.diameter_mm("radius") for v in result.spheres if v.obj.diameter_mm == 120.0]
+    # Measured, so not exactly the bound 120.0 mm that the apples' prior would give.
+    assert len(big) == 2 and all(abs(d - 120.0) > 0.05 for d in big)
 
 
 @pytest.mark.skipif(not BUNDLED_MODELS, reason="bundled models absent")
