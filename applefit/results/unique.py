@@ -11,7 +11,8 @@ there every ID counts, and :func:`counted_ids` says so.
 **The fused estimate** of each counted apple over its frames (:func:`fuse_apples`):
 
 - diameter: the inverse-variance weighted mean of the per-frame recommended radii over the
-  frames with status ``ok`` (weights 1 / sigma**2, sigma the frame's relative
+  frames with status ``ok`` (over every measured frame where fewer than
+  :data:`MIN_FRAMES_FOR_SPREAD` are ``ok`` and there are more; weights 1 / sigma**2, sigma the frame's relative
   ``radius_sigma_m`` at the median radius, so a frame that measured the apple small is not
   favoured for its smaller sigma), after
   dropping frames more than ``outlier_sigma`` of their own sigma from the weighted
@@ -171,8 +172,12 @@ def fuse_apples(table: ApplesTable, *, ids: np.ndarray | None = None, outlier_si
         t = table.select(all_ids == apple_id)
         if not len(t):
             continue
-        ok = (t["status"] == "ok") & np.isfinite(t["radius_m"])
-        use = ok if ok.any() else np.isfinite(t["radius_m"])
+        finite = np.isfinite(t["radius_m"])
+        ok = (t["status"] == "ok") & finite
+        # The frames with status ok, unless too few of them to check each other (then every measured
+        # frame: a border-cut or low-valid frame carries its larger sigma): one ok frame among fifty
+        # cut by the border would decide alone, and an outlier cannot be told from it.
+        use = ok if ok.sum() >= min(MIN_FRAMES_FOR_SPREAD, finite.sum()) else finite
         radius, sigma, n_fused = fuse_radius(t["radius_m"][use], t["radius_sigma_m"][use], outlier_sigma=outlier_sigma,
                                              frame_correlation=frame_correlation)
         frames = t["frame"]

@@ -236,9 +236,9 @@ def test_the_fused_diameter_is_closer_to_the_truth_than_the_per_frame_ones(run_o
     err = fusion_errors(table, rows)
     assert err["n_apples"] >= 5
     assert err["fused_mae_mm"] < err["frame_mae_mm"], err
-    # Each fused diameter lies within its frames' range and its sigma is positive.
+    # Each fused diameter lies within its frames' range (a weighted mean of some of them) and its sigma is positive.
     for r in rows:
-        d = 2 * table["radius_m"][(table["ID"] == r["ID"]) & (table["status"] == "ok")]
+        d = 2 * table["radius_m"][(table["ID"] == r["ID"]) & np.isfinite(table["radius_m"])]
         if d.size:
             assert d.min() - 1e-9 <= r["diameter_m"] <= d.max() + 1e-9
             assert r["diameter_sigma_m"] > 0
