@@ -28,6 +28,27 @@ def test_duplicates_are_dropped_but_neighbours_kept():
     assert duplicate_masks(np.stack([a, c]), np.array([0.9, 0.8])).all()
 
 
+def test_a_mask_drawn_over_an_apple_and_the_one_behind_it_does_not_swallow_the_hidden_apple():
+    # Apple B at 0.5 m hides part of apple A at 0.75 m; the detector's mask of B runs over A's visible part.
+    hidden = disc(70, 50, 10)
+    front = disc(40, 50, 25) | hidden
+    depth = np.zeros(front.shape, np.float32)
+    depth[front] = 0.5
+    depth[hidden] = 0.75
+    masks, scores = np.stack([front, hidden]), np.array([0.9, 0.6])
+    assert duplicate_masks(masks, scores).tolist() == [True, False]  # without depth: one apple
+    assert duplicate_masks(masks, scores, depth_m=depth).tolist() == [True, True]
+    # Depth that agrees (one apple's surface within an apple's radius): a duplicate still.
+    depth[hidden] = 0.53
+    assert duplicate_masks(masks, scores, depth_m=depth).tolist() == [True, False]
+    # A rest that lies behind is background leaked into the larger mask; a small rest in front, a leaf's edge.
+    apple = disc(50, 50, 15)
+    for z_rest, rest in ((1.5, disc(50, 50, 30)), (0.3, disc(50, 50, 17))):
+        depth = np.where(rest, z_rest, 0.0).astype(np.float32)
+        depth[apple] = 0.7
+        assert duplicate_masks(np.stack([rest, apple]), scores, depth_m=depth).tolist() == [True, False], z_rest
+
+
 def test_match_truth_pairs_by_overlap():
     truth = np.stack([disc(30, 50, 12), disc(80, 50, 12)])
     found = np.stack([disc(81, 51, 11), disc(10, 10, 4), disc(29, 50, 12)])
