@@ -106,6 +106,9 @@ class DetectConfig:
     verify: str = "auto"
     verify_model: str = ""
     verify_min: float = 0.05
+    # Pixels that two kept masks both claim go to one of them where depth or colour tells the two
+    # objects apart (applefit.pipeline.split_overlaps, run by the Pipeline after the duplicates).
+    split_overlaps: bool = True
 
     def __post_init__(self) -> None:
         parse_tiles(self.tiles)

@@ -165,7 +165,7 @@ def _moments(samples: NDArray[np.uint8]) -> tuple[FloatArray, FloatArray]:
     return mean / 255.0, cov / (255.0 * 255.0)
 
 
-def _fisher_projection(rgb: NDArray[np.uint8], inner: NDArray[np.bool_],
+def fisher_projection(rgb: NDArray[np.uint8], inner: NDArray[np.bool_],
                        outer: NDArray[np.bool_]) -> tuple[NDArray[np.float32], float] | None:
     """Colour image projected on the Fisher discriminant of apple (1) vs surroundings (0), and d'.
 
@@ -255,7 +255,7 @@ def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uin
     gap = cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5)
     # The surroundings' colour: a ring beyond the search, so the mask's error does not mix the two.
     outer = (gap > reach + 1) & (gap <= reach + 5)
-    fisher = _fisher_projection(rgb, inner, outer)
+    fisher = fisher_projection(rgb, inner, outer)
     if fisher is None or fisher[1] < min_separation:
         return
     proj = fisher[0]

@@ -4,7 +4,8 @@ Every path through applefit measures a frame here: ``applefit demo``, the benchm
 ``applefit run`` and the ROS node.
 
 - :class:`Pipeline` (a :class:`Measure`): the detection models (:mod:`applefit.detect`),
-  duplicate masks dropped (:func:`duplicate_masks`), then :func:`applefit.estimate_apples`.
+  duplicate masks dropped (:func:`duplicate_masks`), pixels two masks claim given to one
+  (:func:`split_overlaps`), then :func:`applefit.estimate_apples`.
   ``Pipeline.from_config().process(rgb, depth, K)`` measures one frame given as arrays.
 - :class:`GroundTruthMeasure`: the masks and keypoints of a synthetic bag's ground truth
   (the geometry alone); :func:`make_measure` picks one by :class:`MeasureMode`.
@@ -32,6 +33,7 @@ from applefit.pipeline.measure import (
                                        Pipeline,
                                        make_measure,
 )
+from applefit.pipeline.overlaps import split_overlaps
 from applefit.pipeline.processor import FrameProcessor, FrameResult
 from applefit.pipeline.run import RESULTS_TOPIC, RunSummary, run_bag
 from applefit.pipeline.truth import match_truth
@@ -56,4 +58,5 @@ __all__ = [
     "match_truth",
     "one_blas_thread",
     "run_bag",
+    "split_overlaps",
 ]

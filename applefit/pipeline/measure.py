@@ -32,9 +32,11 @@ from applefit.detect.detector import load_detect_config
 from applefit.detect.preprocess import check_image
 from applefit.errors import InputError
 from applefit.estimate import estimate_apples
+from applefit.geometry.cloud import depth_to_metres
 from applefit.geometry.config import GeometryConfig
 from applefit.pipeline.duplicates import duplicate_masks
 from applefit.pipeline.frame import FrameLike, RGBDFrame
+from applefit.pipeline.overlaps import split_overlaps
 from applefit.pipeline.truth import TRUTH_MIN_MASK_PX, TRUTH_MIN_VISIBLE, match_truth
 from applefit.results import AppleEstimate
 
@@ -108,8 +110,10 @@ class Pipeline:
 
     Of two masks where the smaller lies mostly (``max_covered``) inside the other, the
     lower-scoring one is dropped as a duplicate detection, so one apple is not measured
-    (and tracked) twice. Build it with :meth:`from_config`; call :meth:`process` on arrays
-    or :meth:`measure` on a frame.
+    (and tracked) twice, unless the depth shows two objects (:func:`duplicate_masks`). A pixel
+    that two kept masks claim goes to one of them (:func:`~applefit.pipeline.overlaps.split_overlaps`).
+    Build it with :meth:`from_config`; call :meth:`process` on arrays or :meth:`measure`
+    on a frame.
     """
 
     def __init__(self, detector: Detector, *, geometry: GeometryConfig | None = None,
@@ -144,14 +148,18 @@ class Pipeline:
         return float(self.detector.config.conf)
 
     def detect(self, frame: FrameLike, *, min_score: float | None = None) -> Measurement:
-        """Detection (both models), keypoint matching, duplicate removal, truth matching; no geometry.
+        """Detection (both models), keypoint matching, duplicate removal, overlaps split, truth matching; no geometry.
 
         ``min_score``: keep detections from this score instead of ``detect.conf`` (lower only).
         """
         conf = None if min_score is None else min(float(min_score), self.score_threshold)
         found = self.detector.detect(frame.rgb, conf=conf)
-        keep = duplicate_masks(found.masks, found.scores, max_covered=self.max_covered)
+        depth_m = depth_to_metres(frame.depth, frame.depth_scale) if len(found.masks) > 1 else None
+        keep = duplicate_masks(found.masks, found.scores, max_covered=self.max_covered, depth_m=depth_m)
         masks = found.masks[keep]
+        if self.detector.config.split_overlaps:
+            masks = split_overlaps(masks, found.scores[keep], depth_m=depth_m, image=frame.rgb,
+                                   strong=found.scores[keep] >= self.score_threshold)
         truth: list[TruthApple | None] = [None] * len(masks)
         gt = frame.ground_truth
         if gt is not None and len(masks):

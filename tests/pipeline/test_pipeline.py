@@ -7,7 +7,8 @@ import pytest
 
 from applefit.camera import D435_640x480
 from applefit.errors import InputError
-from applefit.pipeline import Pipeline, RGBDFrame, duplicate_masks
+from applefit.geometry.cloud import depth_to_metres
+from applefit.pipeline import Pipeline, RGBDFrame, duplicate_masks, split_overlaps
 from applefit.synth import Frame
 
 
@@ -27,13 +28,17 @@ def test_process_returns_one_result_per_mask(pipeline: Pipeline, held_out_frames
 
 
 def test_process_drops_duplicate_masks_of_the_detector(pipeline: Pipeline, held_out_frames: list[Frame]) -> None:
-    """process() measures the detector's masks minus the duplicates, in the detector's order."""
+    """process() measures the detector's masks minus the duplicates, overlaps split, in the detector's order."""
     for f in held_out_frames:
         found = pipeline.detector.detect(f.rgb)
-        keep = duplicate_masks(found.masks, found.scores, max_covered=pipeline.max_covered)
-        res = pipeline.process(f.rgb, f.depth, f.intrinsics)
-        assert np.array_equal(res.masks, found.masks[keep])
+        depth_m = depth_to_metres(f.depth, f.depth_scale)
+        keep = duplicate_masks(found.masks, found.scores, max_covered=pipeline.max_covered, depth_m=depth_m)
+        res = pipeline.process(f.rgb, f.depth, f.intrinsics, depth_scale=f.depth_scale)
         assert np.array_equal(res.scores, found.scores[keep])
+        assert np.array_equal(res.masks, split_overlaps(found.masks[keep], found.scores[keep], depth_m=depth_m,
+                                                        image=f.rgb))
+        # Every kept mask is the detector's, less the pixels another one took.
+        assert not (res.masks & ~found.masks[keep]).any()
 
 
 def test_process_and_measure_are_one_chain(pipeline: Pipeline, held_out_frames: list[Frame]) -> None:
