@@ -214,7 +214,8 @@ def test_the_big_sphere_is_measured_not_held_at_the_apples_radius_prior(frames: 
     assert not held, [v.frame_name for v in held]
     big = [v.diameter_mm("radius") for v in result.spheres if v.obj.diameter_mm == 120.0]
     # Measured, so not exactly the bound 120.0 mm that the apples' prior would give.
-    assert len(big) == 2 and all(abs(d - 120.0) > 0.05 for d in big)
+    assert len(big) == 2
+    assert all(abs(d - 120.0) > 0.05 for d in big)
 
 
 @pytest.mark.skipif(not BUNDLED_MODELS, reason="bundled models absent")
