@@ -19,21 +19,33 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / (a | b).sum())
 
 
-def test_a_mask_run_over_the_apple_behind_gives_its_pixels_back_by_depth() -> None:
+COLS = np.mgrid[0:SHAPE[0], 0:SHAPE[1]][1]
+
+
+def apple_in_front() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """An apple at 0.5 m hiding part of one at 0.8 m, and its mask as a detector drew it, over the other too.
+
+    Returns the front apple's true mask, the back apple's visible mask, the depth (m) and the drawn mask.
+    """
     front, back = disc(60, 60, 30), disc(100, 60, 25)
-    back_visible = back & ~front
     depth = np.zeros(SHAPE, np.float32)
     depth[back] = 0.80
     depth[front] = 0.50
+    back_visible = back & ~front
+    return front, back_visible, depth, front | (back_visible & (COLS < 105))
+
+
+def test_a_mask_run_over_the_apple_behind_gives_its_pixels_back_by_depth() -> None:
     # The detector drew the front apple's mask over part of the one behind, in the same colour.
-    leaked = front | (back_visible & (np.mgrid[0:SHAPE[0], 0:SHAPE[1]][1] < 105))
+    front, back_visible, depth, leaked = apple_in_front()
+    back = disc(100, 60, 25)
     image = np.zeros((*SHAPE, 3), np.uint8)
     image[front | back] = (180, 30, 30)
     out = split_overlaps(np.stack([leaked, back_visible]), np.array([0.9, 0.6]), depth_m=depth, image=image)
     assert not (out[0] & out[1]).any()
     assert np.array_equal(out[0], front)
     assert np.array_equal(out[1], back_visible)
-    assert np.array_equal(leaked, front | (back_visible & (np.mgrid[0:SHAPE[0], 0:SHAPE[1]][1] < 105)))  # input kept
+    assert np.array_equal(leaked, apple_in_front()[3])  # the input is not changed
 
 
 def test_a_red_apple_and_a_yellow_one_at_one_depth_are_told_apart_by_colour() -> None:
@@ -68,14 +80,8 @@ def test_masks_that_nothing_tells_apart_are_left_whole() -> None:
 
 
 def test_pixels_without_depth_go_to_the_mask_they_lie_deeper_inside() -> None:
-    front, back = disc(60, 60, 30), disc(100, 60, 25)
-    back_visible = back & ~front
-    depth = np.zeros(SHAPE, np.float32)
-    depth[back] = 0.80
-    depth[front] = 0.50
-    cols = np.mgrid[0:SHAPE[0], 0:SHAPE[1]][1]
+    front, back_visible, depth, leaked = apple_in_front()
     depth[:, 100:104] = 0.0  # a band without depth, across the leak
-    leaked = front | (back_visible & (cols < 105))
     out = split_overlaps(np.stack([leaked, back_visible]), np.array([0.9, 0.6]), depth_m=depth)
     assert not (out[0] & out[1]).any()
     # Where there is depth, exactly; the band lies mostly deep in the back apple's visible part, at the
