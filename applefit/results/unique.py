@@ -11,10 +11,9 @@ there every ID counts, and :func:`counted_ids` says so.
 **The fused estimate** of each counted apple over its frames (:func:`fuse_apples`):
 
 - diameter: the inverse-variance weighted mean of the per-frame recommended radii over the
-  frames with status ``ok`` (over every measured frame where fewer than
-  :data:`MIN_FRAMES_FOR_SPREAD` are ``ok`` and there are more; weights 1 / sigma**2, sigma the frame's relative
-  ``radius_sigma_m`` at the median radius, so a frame that measured the apple small is not
-  favoured for its smaller sigma), after
+  frames measured (any status, border-cut frames with their larger sigma; weights
+  1 / sigma**2, sigma the frame's relative ``radius_sigma_m`` at the median radius, so a
+  frame that measured the apple small is not favoured for its smaller sigma), after
   dropping frames more than ``outlier_sigma`` of their own sigma from the weighted
   median (a merged neighbour, a glitch), or, with at least :data:`MIN_FRAMES_FOR_SPREAD`
   frames, more than ``outlier_sigma`` times the frames' own spread (the median absolute
@@ -172,12 +171,9 @@ def fuse_apples(table: ApplesTable, *, ids: np.ndarray | None = None, outlier_si
         t = table.select(all_ids == apple_id)
         if not len(t):
             continue
-        finite = np.isfinite(t["radius_m"])
-        ok = (t["status"] == "ok") & finite
-        # The frames with status ok, unless too few of them to check each other (then every measured
-        # frame: a border-cut or low-valid frame carries its larger sigma): one ok frame among fifty
-        # cut by the border would decide alone, and an outlier cannot be told from it.
-        use = ok if ok.sum() >= min(MIN_FRAMES_FOR_SPREAD, finite.sum()) else finite
+        # Every measured frame, border-cut ones too: their 1-sigma carries the cut, and an apple that
+        # is at the image's edge in most frames would otherwise rest on the few where it is whole.
+        use = np.isfinite(t["radius_m"])
         radius, sigma, n_fused = fuse_radius(t["radius_m"][use], t["radius_sigma_m"][use], outlier_sigma=outlier_sigma,
                                              frame_correlation=frame_correlation)
         frames = t["frame"]
@@ -263,7 +259,8 @@ def fusion_errors(table: ApplesTable, unique_rows: Sequence[Mapping[str, Any]]) 
 
     Over the apples with a ground-truth diameter and a fused value: ``fused_mae_mm`` is the
     mean |fused - truth|; ``frame_mae_mm`` the mean over the same apples of each apple's
-    mean |per-frame - truth| over the frames fused (status ``ok``), so every apple weighs
+    mean |per-frame - truth| over its frames with status ``ok`` (not cut by the border, with
+    depth: the per-frame estimates to compare with; apples with none are left out), so every apple weighs
     the same in both; ``ratio`` = fused / frame; ``within_1sigma`` the share of those apples
     whose fused diameter is within its 1-sigma of the truth (0.68 if the sigmas are honest).
     """

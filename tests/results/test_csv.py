@@ -235,26 +235,22 @@ def test_frame_correlation_recovers_the_shared_share_of_simulated_errors():
     assert rho == pytest.approx(0.3, abs=0.06)
 
 
-def test_one_ok_frame_among_many_cut_by_the_border_does_not_decide_the_fused_size_alone():
-    """An apple at the image's edge for 12 frames and inside it for one (a misread mask) is fused over all 13."""
+def test_frames_cut_by_the_border_count_in_the_fused_size():
+    """An apple at the image's edge for 12 frames and inside it for one (a misread mask) is fused over them all."""
     from applefit.results import fuse_apples
     from applefit.results.table import ApplesTable
 
     nan = float("nan")
-    n_edge, n_ok = 12, 6
-    radius = [0.046 + 0.001 * (i % 3) for i in range(n_edge)] + [0.024]  # apple 1: the one ok frame misread
-    radius += [0.040] * n_ok + [0.050] * 3  # apple 2: enough ok frames, so its border frames are left out
-    status = ["touches_border"] * n_edge + ["ok"] + ["ok"] * n_ok + ["touches_border"] * 3
-    ids = [1] * (n_edge + 1) + [2] * (n_ok + 3)
-    m = len(ids)
+    n_edge = 12
+    radius = [0.046 + 0.001 * (i % 3) for i in range(n_edge)] + [0.024]  # the one ok frame misread
+    status = ["touches_border"] * n_edge + ["ok"]
+    m = len(radius)
     table = ApplesTable(None, {
-        "ID": np.array(ids), "status": np.array(status, dtype=object), "radius_m": np.array(radius),
+        "ID": np.ones(m, int), "status": np.array(status, dtype=object), "radius_m": np.array(radius),
         "radius_sigma_m": np.full(m, 0.004), "frame": np.arange(m), "score": np.full(m, 0.8),
         **{k: np.zeros(m) for k in ("X_m", "Y_m", "Z_m")},
         **{k: np.full(m, nan) for k in ("axis_x", "axis_y", "axis_z")},
         "gt_id": np.full(m, nan), "gt_radius_m": np.full(m, nan)})
-    one, two = fuse_apples(table, ids=np.array([1, 2]))
-    assert one["n_fused"] >= n_edge  # every frame but outliers (the misread one)
-    assert one["diameter_m"] == pytest.approx(0.094, abs=0.003)
-    assert two["n_fused"] == n_ok
-    assert two["diameter_m"] == pytest.approx(0.080, abs=1e-9)
+    (row,) = fuse_apples(table, ids=np.array([1]))
+    assert row["n_fused"] == n_edge  # the border frames; the misread frame is an outlier among them
+    assert row["diameter_m"] == pytest.approx(0.094, abs=0.002)
