@@ -96,3 +96,4 @@ detect:
                                # bundled segmentation model (trained on its mistakes), off with one's own; on, off
   verify_model: ""             # ONNX file ("" = bundled applefit/models/apple_verify.onnx)
   verify_min: 0.05             # detections the verifier gives a lower apple probability are dropped
+  split_overlaps: true         # a pixel two kept masks claim goes to one of them, by depth, else colour (Pipeline)
