@@ -64,4 +64,3 @@ def _behind(a: np.ndarray, b: np.ndarray, z: np.ndarray, *, max_step_m: float) -
     if len(overlap) < MIN_DEPTH_SAMPLES or len(rest) <= len(overlap):
         return False
     return bool(float(np.median(overlap)) - float(np.median(rest)) > max_step_m)
-

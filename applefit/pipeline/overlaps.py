@@ -24,6 +24,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from applefit.detect import mask_boxes
 from applefit.geometry.outline import fisher_projection
 
 #: Fewest pixels of a mask's own part from which its depth or colour is read.
@@ -33,7 +34,9 @@ MIN_OWN_PIXELS = 20
 def split_overlaps(masks: np.ndarray, scores: np.ndarray, *, depth_m: np.ndarray | None = None,
                    image: np.ndarray | None = None, strong: np.ndarray | None = None,
                    max_depth_step_m: float = 0.06, min_separation: float = 1.0) -> np.ndarray:
-    """(N, H, W) masks with no pixel in two of them (a new array; ``masks`` is not changed).
+    """(N, H, W) masks, each contested pixel given to one where the evidence decides (module docstring).
+
+    A new array; ``masks`` is not changed.
 
     ``depth_m``: (H, W) metres, NaN or 0 where invalid; ``image``: (H, W, 3) uint8 colour in
     either channel order (the discriminant does not care). Either may be None. ``strong``: (N,)
@@ -44,7 +47,8 @@ def split_overlaps(masks: np.ndarray, scores: np.ndarray, *, depth_m: np.ndarray
         return out
     scores = np.asarray(scores, float)
     strong = np.ones(len(out), bool) if strong is None else np.asarray(strong, bool)
-    boxes = _boxes(out)  # (N, 4) first and one-past-last row and column; empty masks have none
+    # (N, 4) first and one-past-last row and column of each mask (all 0 for an empty one).
+    boxes = mask_boxes(out)[:, [1, 0, 3, 2]].astype(int)
     lo, hi = boxes[:, None, :2], boxes[None, :, 2:]
     meet = np.all(np.maximum(lo, boxes[None, :, :2]) < np.minimum(hi, boxes[:, None, 2:]), axis=2)
     for i, j in np.argwhere(np.triu(meet, 1)).tolist():  # over pairs whose boxes meet (a handful per frame)
@@ -59,17 +63,6 @@ def split_overlaps(masks: np.ndarray, scores: np.ndarray, *, depth_m: np.ndarray
         (r0, c0), (r1, c1) = np.minimum(boxes[i, :2], boxes[j, :2]), np.maximum(boxes[i, 2:], boxes[j, 2:])
         _split_pair(out, i, j, np.s_[r0:r1, c0:c1], scores, depth_m, image, max_depth_step_m, min_separation)
     return out
-
-
-def _boxes(masks: np.ndarray) -> np.ndarray:
-    rows: np.ndarray = np.any(masks, axis=2)
-    cols: np.ndarray = np.any(masks, axis=1)
-    first_r, first_c = rows.argmax(axis=1), cols.argmax(axis=1)
-    last_r = masks.shape[1] - rows[:, ::-1].argmax(axis=1)
-    last_c = masks.shape[2] - cols[:, ::-1].argmax(axis=1)
-    boxes = np.stack([first_r, first_c, last_r, last_c], axis=1)
-    boxes[~np.any(rows, axis=1)] = 0
-    return boxes
 
 
 def _split_pair(out: np.ndarray, i: int, j: int, win: tuple[slice, slice], scores: np.ndarray,
