@@ -67,7 +67,7 @@ class GeometryConfig:
     refine_search_px: float = 4.0
     # When the refinement finds an approximate (detector's) mask too wide, re-segment it by GrabCut
     # on the colour image within this many pixels of its outline and refine again
-    # (applefit.geometry.grabcut; 0 = off, the default: README "Outline refiners compared" says
+    # (applefit.geometry.grabcut; 0 = off, the default: docs/performance.md "Outline refiners compared" says
     # where it helps and what it costs).
     grabcut_band_px: int = 0
     # An approximate (detector's) mask's outline is smoothed along it over this many points
@@ -82,7 +82,7 @@ class GeometryConfig:
     leak_cut: bool = True
     # The perspective-correct circle's cone: "enclosing" (the smallest cone holding the outline,
     # read off its extremes) or "least_squares" (fitted through every silhouette point: for
-    # masks drawn generously, by hand; README "The silhouette's circle" says what each measures).
+    # masks drawn generously, by hand; docs/performance.md "The silhouette's circle" says what each measures).
     silhouette_fit: str = "enclosing"
     # ... and for an approximate (detector's) mask with "enclosing": the cone's radius is this
     # quantile of the silhouette points' distances from their least-squares axis (1 = the

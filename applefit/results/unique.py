@@ -56,7 +56,7 @@ UNIQUE_COLUMNS: tuple[str, ...] = (
 
 #: Share of a frame's diameter error variance that every frame of the same apple shares
 #: (:func:`fuse_radius`); estimated on synthetic tree-row bags with ``applefit bench track``
-#: (README, "Tracking and counting").
+#: (docs/performance.md, "Tracking and counting").
 FRAME_CORRELATION = 0.5
 
 #: Frames an apple needs before their own spread (median absolute deviation) bounds its outliers.
