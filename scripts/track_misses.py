@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Why the apples a tree-row bag's truth counts are missed, frame by frame (docs/performance.md, "Tracking").
+"""Why the apples a bag's truth counts are missed, frame by frame (docs/performance.md, "Tracking and counting").
 
 For every frame of each bag (written by ``applefit synth --bag`` or kept by ``applefit bench track --keep``) and
 every apple its truth counts there (:func:`applefit.pipeline.truth.countable_truth`), the bundled segmentation
