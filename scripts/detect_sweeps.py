@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.stats import mannwhitneyu
@@ -142,8 +143,12 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=TEST_SEED,
                     help=f"first frame seed (default {TEST_SEED}, the test frames; 120000: the validation frames)")
     ap.add_argument("--frames", type=int, default=200, help="frames for 1. (default 200)")
+    ap.add_argument("--retina-masks", choices=("on", "off"), default=None,
+                    help="detect.retina_masks (default: its default)")
     args = ap.parse_args()
-    overrides = {} if args.conf is None else {"conf": args.conf}
+    overrides: dict[str, Any] = {} if args.conf is None else {"conf": args.conf}
+    if args.retina_masks is not None:
+        overrides["retina_masks"] = args.retina_masks == "on"
     if args.pose is not None:
         pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), pose_model=str(args.pose.resolve()),
                                     verify=args.verify, **overrides)

@@ -33,6 +33,12 @@ to the set: the recovered bundled pose checkpoint exported the same way (dynamic
 weights; apple_pose_dynamic.onnx), its predictions at conf 0.25 in parity_dynamic_pose.npz.
 The script also checks applefit's
 letterbox against ultralytics' ``LetterBox`` pixel for pixel on many random shapes.
+
+**Retina set** (``--retina``): ``YOLO(onnx).predict(..., retina_masks=True)`` on the images both sets
+above already hold (read back from their JPEGs): the bundled segmentation export (square input) on the
+fixed set's frames, the dynamic YOLO11n-seg export (its rectangle input, imgsz 640 and 320) on the
+dynamic set's; boxes, scores and masks (at image size, as that option gives them) in
+parity_retina.npz / parity_retina.json. applefit's ``retina_masks`` must give the same masks.
 """
 
 from __future__ import annotations
@@ -329,10 +335,56 @@ def make_dynamic_pose(args: argparse.Namespace, names: list[str], sets: dict[str
                        "weights_stored": "int8 per output channel + DequantizeLinear"}}
 
 
+def make_retina(args: argparse.Namespace) -> None:
+    import cv2
+    import torch
+    from ultralytics import YOLO
+
+    from applefit.detect import BUNDLED_SEG
+
+    ul = _setup_ultralytics()
+    fixed = json.loads((args.out / "parity.json").read_text())
+    dynamic = json.loads((args.out / "parity_dynamic.json").read_text())
+    sets: dict[str, dict[str, Any]] = {
+        "fixed": {"model": str(BUNDLED_SEG), "images": fixed["images"], "kw": {"imgsz": args.seg_imgsz, "rect": False}},
+        "dynamic": {"model": str(args.out / DYN_ONNX), "images": dynamic["images"], "kw": {}},
+        f"dynamic_imgsz{DYN_IMGSZ}": {"model": str(args.out / DYN_ONNX), "images": dynamic["images"],
+                                      "kw": {"imgsz": DYN_IMGSZ}},
+    }
+    conf = {"fixed": CONF, "dynamic": dynamic["conf"], f"dynamic_imgsz{DYN_IMGSZ}": dynamic["conf"]}
+    arrays: dict[str, np.ndarray] = {}
+    for s, spec in sets.items():
+        model = YOLO(spec["model"], task="segment")
+        rec: dict[str, list[np.ndarray]] = {k: [] for k in ("boxes", "scores", "masks", "counts", "shapes")}
+        for name in spec["images"]:
+            bgr = cv2.imread(str(args.out / name))
+            if bgr is None:
+                raise SystemExit(f"cannot read {args.out / name}")
+            r = model.predict(bgr, conf=conf[s], iou=IOU, verbose=False, device="cpu", retina_masks=True,
+                              **spec["kw"])[0]
+            h, w = bgr.shape[:2]
+            masks = _image_masks(r, (h, w))
+            rec["boxes"].append(r.boxes.xyxy.cpu().numpy().astype(np.float32).reshape(-1, 4))
+            rec["scores"].append(r.boxes.conf.cpu().numpy().astype(np.float32).reshape(-1))
+            rec["masks"].append(np.packbits(masks.reshape(-1)))
+            rec["counts"].append(np.array([len(r.boxes)]))
+            rec["shapes"].append(np.array([[h, w]]))
+        arrays |= {f"{s}__{k}": np.concatenate(v) for k, v in rec.items()}
+        print(f"retina {s}: {int(arrays[f'{s}__counts'].sum())} masks on {len(spec['images'])} images")
+    np.savez_compressed(args.out / "parity_retina.npz", allow_pickle=False, **arrays)
+    meta = {"sets": {s: {"model": Path(v["model"]).name, "images": v["images"], "predict": v["kw"], "conf": conf[s]}
+                     for s, v in sets.items()},
+            "iou": IOU, "retina_masks": True, "ultralytics": ul.__version__, "torch": torch.__version__,
+            "command": " ".join(["scripts/make_parity_fixtures.py", *sys.argv[1:]])}
+    (args.out / "parity_retina.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fixed", action="store_true", help="write the fixed-size set (parity.npz)")
     ap.add_argument("--dynamic", action="store_true", help="write the dynamic set (parity_dynamic.npz)")
+    ap.add_argument("--retina", action="store_true",
+                    help="write the retina_masks set (parity_retina.npz) from the two sets' images")
     ap.add_argument("--train-dynamic", type=float, default=0.0, metavar="MINUTES",
                     help="first train and export the dynamic YOLO11n-seg model for this long")
     ap.add_argument("--dynamic-export", type=Path, default=None,
@@ -350,13 +402,15 @@ def main() -> int:
     ap.add_argument("--pose-imgsz", type=int, default=320, help="size of the bundled pose export")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
-    if not (args.fixed or args.dynamic):
-        ap.error("nothing to do: give --fixed and/or --dynamic")
+    if not (args.fixed or args.dynamic or args.retina):
+        ap.error("nothing to do: give --fixed, --dynamic and/or --retina")
     args.out.mkdir(parents=True, exist_ok=True)
     if args.fixed:
         make_fixed(args)
     if args.dynamic:
         make_dynamic(args)
+    if args.retina:
+        make_retina(args)
     total = sum(p.stat().st_size for p in args.out.iterdir())
     print(f"fixtures in {args.out}: {total / 1e6:.2f} MB")
     return 0

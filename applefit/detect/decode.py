@@ -17,6 +17,7 @@ the image and thresholded at 0.5 (ultralytics' default, non-"retina" path).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -157,8 +158,8 @@ def _box_range(lo: float, hi: float, n: int) -> tuple[int, int]:
     return a, max(a, b)
 
 
-def decode_masks(protos: np.ndarray, coeffs: np.ndarray, boxes_in: np.ndarray, lb: Letterbox
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def decode_masks(protos: np.ndarray, coeffs: np.ndarray, boxes_in: np.ndarray, lb: Letterbox, *,
+                 native: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(N, h, w) bool masks in original pixels and an (N,) "mask not empty at input size" flag.
 
     Same result as ultralytics' default path: logits = coefficients @ prototypes, bilinearly
@@ -166,7 +167,14 @@ def decode_masks(protos: np.ndarray, coeffs: np.ndarray, boxes_in: np.ndarray, l
     content is bilinearly resized to the image and thresholded at 0.5 (``scale_masks``).
     Computed per detection on its box only, with exact separable bilinear weights, so the
     cost grows with the apples' area instead of N full frames.
+
+    ``native``: the logits are resampled straight to the original pixels and thresholded
+    once, as ultralytics' ``retina_masks=True`` does, instead of being made binary at the
+    network's input size first. The outline then follows the prototypes' smooth logit field
+    at the image's own resolution, with no staircase of input pixels scaled up on it.
     """
+    if native:
+        return _decode_masks_native(protos, coeffs, lb.boxes_to_orig(boxes_in), lb)
     n = coeffs.shape[0]
     h, w = lb.orig_shape
     out = np.zeros((n, h, w), dtype=bool)
@@ -204,12 +212,56 @@ def decode_masks(protos: np.ndarray, coeffs: np.ndarray, boxes_in: np.ndarray, l
     return out, nonempty
 
 
+def _decode_masks_native(protos: np.ndarray, coeffs: np.ndarray, boxes: np.ndarray, lb: Letterbox
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`decode_masks` with ``native``: ``boxes`` (N, 4) in original pixels.
+
+    As ultralytics' ``process_mask_native``: the prototypes' logits are upsampled by the
+    smallest factor (1, 2 or 4) at which the letterbox padding falls on whole cells, the
+    content is cropped out there and resized to the image, > 0, cropped to the box.
+    """
+    n = coeffs.shape[0]
+    h, w = lb.orig_shape
+    out = np.zeros((n, h, w), dtype=bool)
+    if n == 0:
+        return out, np.zeros(0, dtype=bool)
+    c, mh, mw = protos.shape
+    gain = min(4 * mh / h, 4 * mw / w)  # the prototypes' stride is 4 input pixels
+    pad = (4 * mh - max(round(h * gain), 1)) | (4 * mw - max(round(w * gain), 1))
+    f = 4 // math.gcd(4, pad | pad // 2)
+    uh, uw = f * mh, f * mw
+    g = min(uh / h, uw / w)
+    ch, cw = max(round(h * g), 1), max(round(w * g), 1)
+    up_y, up_x = _Linear1D.make(uh, mh), _Linear1D.make(uw, mw)
+    rs_y = _Linear1D.make(h, ch, in_offset=round((uh - ch) / 2 - 0.1))
+    rs_x = _Linear1D.make(w, cw, in_offset=round((uw - cw) / 2 - 0.1))
+
+    def weights(rs: _Linear1D, up: _Linear1D, lo: int, hi: int) -> tuple[np.ndarray, int]:
+        """(hi - lo, cells) weights of image pixels [lo, hi) on the prototype cells from the returned first one."""
+        u0, u1 = int(rs.i0[lo]), int(rs.i1[hi - 1]) + 1
+        p0, p1 = int(up.i0[u0]), int(up.i1[u1 - 1]) + 1
+        return rs.matrix(slice(lo, hi), u0, u1) @ up.matrix(slice(u0, u1), p0, p1), p0
+
+    for k in range(n):  # loop over detections; each step is a few small matrix products
+        r0, r1 = _box_range(boxes[k, 1], boxes[k, 3], h)
+        c0, c1 = _box_range(boxes[k, 0], boxes[k, 2], w)
+        if r1 <= r0 or c1 <= c0:
+            continue
+        wy, py = weights(rs_y, up_y, r0, r1)
+        wx, px = weights(rs_x, up_x, c0, c1)
+        cells = protos[:, py:py + wy.shape[1], px:px + wx.shape[1]]
+        logits = (coeffs[k].astype(np.float32) @ cells.reshape(c, -1).astype(np.float32)).reshape(cells.shape[1:])
+        out[k, r0:r1, c0:c1] = (wy @ logits.astype(np.float64) @ wx.T) > 0.0
+    nonempty = np.asarray(out.reshape(n, -1).any(axis=1), dtype=bool)
+    return out, nonempty
+
+
 def decode_segment(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, conf: float, iou: float,
-                   max_det: int, end2end: bool = False) -> Detections:
-    """Detections with masks from a segment model's (output0, protos)."""
+                   max_det: int, end2end: bool = False, retina_masks: bool = False) -> Detections:
+    """Detections with masks from a segment model's (output0, protos); ``retina_masks``: see :func:`decode_masks`."""
     pred, protos = _split_segment_outputs(outputs)
     boxes, scores, classes, coeffs = select(pred[0], nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=end2end)
-    masks, keep = decode_masks(protos[0], coeffs, boxes, lb)
+    masks, keep = decode_masks(protos[0], coeffs, boxes, lb, native=retina_masks)
     # ultralytics drops detections whose cropped mask is empty at input size
     return Detections(boxes=lb.boxes_to_orig(boxes[keep]), scores=scores[keep].astype(np.float32),
                       classes=classes[keep], masks=masks[keep])

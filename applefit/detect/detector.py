@@ -64,6 +64,10 @@ class DetectConfig:
     # image scaled to imgsz, as ultralytics' predict does (rect=True: 640x480 at 640 stays 640x480);
     # "square" = pad to imgsz x imgsz. Fixed-size exports always take their own square.
     letterbox: str = "auto"
+    # Masks resampled from the segmentation model's prototypes straight to the image's pixels
+    # (ultralytics' retina_masks=True) instead of being made binary at the input size and scaled
+    # up (ultralytics predict's default; false gives the same masks as it).
+    retina_masks: bool = False
     # Channel order of the images given to Detector.detect(): RealSense publishes rgb8.
     channels: str = "rgb"
     # Score and NMS IoU thresholds (ultralytics predict defaults: 0.25, 0.7).
@@ -267,7 +271,8 @@ class Detector:
                     self._pose_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="applefit-pose")
             pending = self._pose_thread.submit(pose_model.predict, rgb, channels=c.channels, conf=c.pose_conf,
                                                iou=c.iou, max_det=c.max_det, rect=rect)
-        seg = self.seg_model.predict(rgb, channels=c.channels, conf=conf, iou=c.iou, max_det=c.max_det, rect=rect)
+        seg = self.seg_model.predict(rgb, channels=c.channels, conf=conf, iou=c.iou, max_det=c.max_det, rect=rect,
+                                     retina_masks=c.retina_masks)
         assert seg.masks is not None  # a segment model always decodes masks
         n = len(seg)
         pose = None

@@ -104,27 +104,30 @@ class YoloModel:
         return [np.asarray(o, dtype=np.float32) for o in outputs], lb
 
     def decode(self, outputs: list[np.ndarray], lb: Letterbox, *, conf: float = 0.25, iou: float = 0.7,
-               max_det: int = 300) -> Detections:
-        """Post-process raw outputs (see :mod:`applefit.detect.decode`)."""
+               max_det: int = 300, retina_masks: bool = False) -> Detections:
+        """Post-process raw outputs (see :mod:`applefit.detect.decode`; ``retina_masks``: segment models)."""
         _check_thresholds(conf, iou)
         nc = len(self.info.names)
         if self.info.task == "segment":
-            return decode_segment(outputs, lb, nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=self.info.end2end)
+            return decode_segment(outputs, lb, nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=self.info.end2end,
+                                  retina_masks=retina_masks)
         assert self.info.kpt_shape is not None
         return decode_pose(outputs, lb, nc=nc, kpt_shape=self.info.kpt_shape, conf=conf, iou=iou, max_det=max_det,
                            end2end=self.info.end2end)
 
     def predict(self, image: np.ndarray, *, channels: str = "rgb", conf: float = 0.25, iou: float = 0.7,
-                max_det: int = 300, rect: bool | None = None) -> Detections:
+                max_det: int = 300, rect: bool | None = None, retina_masks: bool = False) -> Detections:
         """Detections in ``image`` (H, W, 3) uint8; ``channels`` is its order, "rgb" or "bgr".
 
         ``rect``: minimum-rectangle (True) or square (False) input for a dynamic-shape model;
-        None = the model's ``letterbox`` mode ("auto" unless set otherwise).
+        None = the model's ``letterbox`` mode ("auto" unless set otherwise). ``retina_masks``
+        (segment models): masks resampled from the prototypes straight to the image's pixels,
+        as ultralytics' option of that name (:func:`applefit.detect.decode.decode_masks`).
         """
         if channels not in CHANNEL_ORDERS:
             raise InputError(f"channels must be one of {CHANNEL_ORDERS}, got {channels!r}")
         outputs, lb = self.raw(image, channels=channels, rect=rect)
-        return self.decode(outputs, lb, conf=conf, iou=iou, max_det=max_det)
+        return self.decode(outputs, lb, conf=conf, iou=iou, max_det=max_det, retina_masks=retina_masks)
 
 
 def _check_thresholds(conf: float, iou: float) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import cv2
@@ -163,6 +164,34 @@ def test_box_wise_mask_decoding_equals_the_full_frame_computation(orig_shape: tu
         assert nonempty[k] == up.any()
         content = up[lb.top : lb.top + nh, lb.left : lb.left + nw].astype(np.float32)
         ref = cv2.resize(content, (w, h), interpolation=cv2.INTER_LINEAR) > 0.5
+        assert (ref != masks[k]).sum() <= 2, f"mask {k}: {(ref != masks[k]).sum()} pixels differ"
+
+
+@pytest.mark.parametrize("orig_shape", [(120, 160), (48, 64), (97, 131), (100, 64), (64, 101)])
+def test_native_mask_decoding_equals_the_full_frame_retina_computation(orig_shape: tuple[int, int]) -> None:
+    """decode_masks(native=True) works per box; the reference resamples whole frames in ultralytics' two steps."""
+    rng = np.random.default_rng(4)
+    lb = Letterbox.compute(orig_shape, (64, 64))
+    protos = rng.normal(size=(32, 16, 16)).astype(np.float32)
+    coeffs = rng.normal(size=(6, 32)).astype(np.float32)
+    xy = rng.uniform(-4, 60, size=(6, 2))
+    boxes_in = np.concatenate([xy, xy + rng.uniform(3, 30, size=(6, 2))], axis=1).astype(np.float32)
+    masks, nonempty = decode_masks(protos, coeffs, boxes_in, lb, native=True)
+    boxes = lb.boxes_to_orig(boxes_in)
+    logits = (coeffs @ protos.reshape(32, -1)).reshape(6, 16, 16)
+    h, w = orig_shape
+    gain = min(64 / h, 64 / w)
+    pad = (64 - round(h * gain)) | (64 - round(w * gain))
+    f = 4 // math.gcd(4, pad | pad // 2)  # ultralytics: the padding on whole cells of the upsampled grid
+    g = min(16 * f / h, 16 * f / w)
+    ch, cw = round(h * g), round(w * g)
+    top, left = round((16 * f - ch) / 2 - 0.1), round((16 * f - cw) / 2 - 0.1)
+    rows, cols = np.arange(h)[:, None], np.arange(w)[None, :]
+    for k in range(6):
+        up = cv2.resize(logits[k], (16 * f, 16 * f), interpolation=cv2.INTER_LINEAR) if f > 1 else logits[k]
+        ref = cv2.resize(up[top : top + ch, left : left + cw], (w, h), interpolation=cv2.INTER_LINEAR) > 0
+        ref &= (cols >= boxes[k, 0]) & (cols < boxes[k, 2]) & (rows >= boxes[k, 1]) & (rows < boxes[k, 3])
+        assert nonempty[k] == masks[k].any()
         assert (ref != masks[k]).sum() <= 2, f"mask {k}: {(ref != masks[k]).sum()} pixels differ"
 
 

@@ -209,6 +209,37 @@ def test_square_letterbox_is_another_input_for_dynamic_exports(dynamic_reference
         assert model.letterbox(_imread_bgr(f["name"]).shape[:2]).input_shape == (320, 320)
 
 
+needs_retina = pytest.mark.skipif(not (FIX / "parity_retina.npz").exists() or not BUNDLED_SEG.exists(),
+                                  reason="retina parity fixtures absent (scripts/make_parity_fixtures.py --retina)")
+
+
+@needs_retina
+@pytest.mark.parametrize("set_name", ["fixed", "dynamic", "dynamic_imgsz320"])
+def test_retina_masks_parity_with_ultralytics(set_name: str) -> None:
+    """retina_masks=True: the masks ultralytics resamples from the prototypes straight to the image, on any shape."""
+    meta = json.loads((FIX / "parity_retina.json").read_text())["sets"][set_name]
+    data = dict(np.load(FIX / "parity_retina.npz"))
+    model_path = BUNDLED_SEG if set_name == "fixed" else FIX / meta["model"]
+    model = YoloModel(model_path, task="segment", imgsz=meta["predict"].get("imgsz", 640))  # ultralytics: 640
+    off = m_off = n_ref = n_ours = 0
+    box_ious: list[float] = []
+    mask_ious: list[float] = []
+    for i, name in enumerate(meta["images"]):
+        h, w = (int(x) for x in data[f"{set_name}__shapes"][i])
+        n = int(data[f"{set_name}__counts"][i])
+        nbytes = (n * h * w + 7) // 8
+        ref_masks = np.unpackbits(data[f"{set_name}__masks"][m_off : m_off + nbytes], count=n * h * w)
+        ref_boxes = data[f"{set_name}__boxes"][off : off + n]
+        ref_scores = data[f"{set_name}__scores"][off : off + n]
+        off, m_off = off + n, m_off + nbytes
+        det = model.predict(_imread_bgr(name), channels="bgr", conf=meta["conf"], iou=0.7, retina_masks=True)
+        assert det.masks is not None
+        n_ref, n_ours = n_ref + n, n_ours + len(det)
+        _segment_ious(ref_boxes, ref_scores, ref_masks.reshape(n, h, w).astype(bool), det, meta["conf"],
+                      box_ious, mask_ious)
+    _assert_segment_parity(box_ious, mask_ious, n_ref, n_ours)
+
+
 needs_dynamic_pose = pytest.mark.skipif(not (FIX / "parity_dynamic_pose.npz").exists(),
                                         reason="dynamic pose fixtures absent (make_parity_fixtures.py --dynamic-pose)")
 
