@@ -144,15 +144,20 @@ def test_auto_letterbox_is_the_smallest_stride_aligned_rectangle(orig_shape: tup
     assert square.input_shape == (imgsz, imgsz)
 
 
-@pytest.mark.parametrize("orig_shape", [(120, 160), (48, 64), (97, 131)])
-def test_box_wise_mask_decoding_equals_the_full_frame_computation(orig_shape: tuple[int, int]) -> None:
-    """decode_masks works per box; the reference resamples whole frames as ultralytics does."""
-    rng = np.random.default_rng(3)
-    lb = Letterbox.compute(orig_shape, (64, 64))
+def _mask_case(orig_shape: tuple[int, int], seed: int) -> tuple[Letterbox, np.ndarray, np.ndarray, np.ndarray]:
+    """A 64 px input with 16x16 prototypes: letterbox, prototypes, 6 detections' coefficients and input boxes."""
+    rng = np.random.default_rng(seed)
     protos = rng.normal(size=(32, 16, 16)).astype(np.float32)
     coeffs = rng.normal(size=(6, 32)).astype(np.float32)
     xy = rng.uniform(-4, 60, size=(6, 2))
     boxes = np.concatenate([xy, xy + rng.uniform(3, 30, size=(6, 2))], axis=1).astype(np.float32)
+    return Letterbox.compute(orig_shape, (64, 64)), protos, coeffs, boxes
+
+
+@pytest.mark.parametrize("orig_shape", [(120, 160), (48, 64), (97, 131)])
+def test_box_wise_mask_decoding_equals_the_full_frame_computation(orig_shape: tuple[int, int]) -> None:
+    """decode_masks works per box; the reference resamples whole frames as ultralytics does."""
+    lb, protos, coeffs, boxes = _mask_case(orig_shape, 3)
     masks, nonempty = decode_masks(protos, coeffs, boxes, lb)
     logits = (coeffs @ protos.reshape(32, -1)).reshape(6, 16, 16)
     h, w = orig_shape
@@ -170,12 +175,7 @@ def test_box_wise_mask_decoding_equals_the_full_frame_computation(orig_shape: tu
 @pytest.mark.parametrize("orig_shape", [(120, 160), (48, 64), (97, 131), (100, 64), (64, 101)])
 def test_native_mask_decoding_equals_the_full_frame_retina_computation(orig_shape: tuple[int, int]) -> None:
     """decode_masks(native=True) works per box; the reference resamples whole frames in ultralytics' two steps."""
-    rng = np.random.default_rng(4)
-    lb = Letterbox.compute(orig_shape, (64, 64))
-    protos = rng.normal(size=(32, 16, 16)).astype(np.float32)
-    coeffs = rng.normal(size=(6, 32)).astype(np.float32)
-    xy = rng.uniform(-4, 60, size=(6, 2))
-    boxes_in = np.concatenate([xy, xy + rng.uniform(3, 30, size=(6, 2))], axis=1).astype(np.float32)
+    lb, protos, coeffs, boxes_in = _mask_case(orig_shape, 4)
     masks, nonempty = decode_masks(protos, coeffs, boxes_in, lb, native=True)
     boxes = lb.boxes_to_orig(boxes_in)
     logits = (coeffs @ protos.reshape(32, -1)).reshape(6, 16, 16)
