@@ -26,6 +26,7 @@ from scipy.stats import mannwhitneyu
 from applefit.detect import BUNDLED_KEYPOINTS, BUNDLED_SEG, Detections, mask_boxes
 from applefit.pipeline import Pipeline, RGBDFrame
 from applefit.synth import Frame, render_frame
+from applefit.synth.perturb import check_colour_degradation, degrade_colour
 from applefit.training.evaluate import RecallStats, greedy_match, mask_iou, matched_keypoints, whole_visible
 from applefit.training.labels import keep_instances, visible_in_image
 
@@ -35,13 +36,21 @@ KPT_THRESHOLDS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
 AXIS_KPT_THRESHOLDS = (0.3, 0.4, 0.45, 0.5, 0.6)
 
 
+def held_out_frame(seed: int, colour: str | None = None) -> Frame:
+    """The rendered frame of ``seed``, its colour image degraded by ``colour`` (applefit.synth.perturb) if given."""
+    f = render_frame(seed)
+    if colour is not None:
+        f.rgb = degrade_colour(f.rgb, colour)
+    return f
+
+
 def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int = 100, *,
-                         first_seed: int = TEST_SEED) -> None:
+                         first_seed: int = TEST_SEED, colour: str | None = None) -> None:
     stats = {c: RecallStats() for c in SCORE_THRESHOLDS}
     full = RecallStats()
     rows = []
     for i in range(n_frames):
-        f = render_frame(first_seed + i)
+        f = held_out_frame(first_seed + i, colour)
         found = pipe.detect(RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics))
         full.add(Detections(boxes=found.boxes, scores=found.scores, classes=np.zeros(len(found), np.int64),
                             masks=found.masks), f.masks, whole_visible(f))
@@ -105,8 +114,9 @@ def crop_keypoints(pipe: Pipeline, f: Frame, vis: np.ndarray) -> np.ndarray:
     return np.array(out, dtype=float).reshape(-1, 3)
 
 
-def axis_against_kpt_conf(pipe: Pipeline, n_frames: int = 80, *, first_seed: int = TEST_SEED) -> None:
-    frames = [render_frame(first_seed + i) for i in range(n_frames)]
+def axis_against_kpt_conf(pipe: Pipeline, n_frames: int = 80, *, first_seed: int = TEST_SEED,
+                          colour: str | None = None) -> None:
+    frames = [held_out_frame(first_seed + i, colour) for i in range(n_frames)]
     detector = pipe.detector
     base = detector.config
     for th in AXIS_KPT_THRESHOLDS:
@@ -145,7 +155,12 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=200, help="frames for 1. (default 200)")
     ap.add_argument("--retina-masks", choices=("on", "off"), default=None,
                     help="detect.retina_masks (default: its default)")
+    ap.add_argument("--colour", default=None, metavar="NAME",
+                    help="degrade the frames' colour images: jpegQ (JPEG round trip at quality Q) or blurN (motion "
+                         "blur over N px); applefit.synth.perturb")
     args = ap.parse_args()
+    if args.colour is not None:
+        check_colour_degradation(args.colour)
     overrides: dict[str, Any] = {} if args.conf is None else {"conf": args.conf}
     if args.retina_masks is not None:
         overrides["retina_masks"] = args.retina_masks == "on"
@@ -155,9 +170,9 @@ def main() -> None:
     else:
         pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), verify=args.verify,
                                     keypoint_model=str(args.keypoint_model.resolve()), **overrides)
-    recall_and_keypoints(pipe, args.frames, first_seed=args.first_seed)
+    recall_and_keypoints(pipe, args.frames, first_seed=args.first_seed, colour=args.colour)
     if not args.no_axis:
-        axis_against_kpt_conf(pipe, first_seed=args.first_seed)
+        axis_against_kpt_conf(pipe, first_seed=args.first_seed, colour=args.colour)
 
 
 if __name__ == "__main__":

@@ -73,6 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--perturb", default=None,
                         help="comma-separated perturbations for --masks perturbed: dilateN, erodeN (N whole "
                              f"pixels), jitter, proto (default {','.join(PERTURBATIONS)})")
+    parser.add_argument("--colour", default=None, metavar="NAME",
+                        help="degrade each frame's colour image first: jpegQ (a JPEG round trip at quality Q) or "
+                             "blurN (horizontal motion blur over N px); the masks and depth stay as rendered")
     parser.add_argument("--apples", type=int, default=500, help="true apples to collect (default 500)")
     parser.add_argument("--seed", type=int, default=0, help="first frame seed (default 0)")
     parser.add_argument("--cache", type=Path, default=None,
@@ -125,6 +128,7 @@ def fastest_pair(with_work: Callable[[], object], without_work: Callable[[], obj
 
 def _frames(args: argparse.Namespace) -> Iterator[tuple[int, Frame]]:
     from applefit.synth import load_frame, render_frame, save_frame
+    from applefit.synth.perturb import degrade_colour
 
     seed = args.seed
     while True:
@@ -135,6 +139,8 @@ def _frames(args: argparse.Namespace) -> Iterator[tuple[int, Frame]]:
             frame = render_frame(seed)
             if path is not None:
                 save_frame(path, frame, png=False, truth_json=False)
+        if args.colour is not None:  # after the cache, which keeps the frames as rendered
+            frame.rgb = degrade_colour(frame.rgb, args.colour)
         yield seed, frame
         seed += 1
 
@@ -197,6 +203,10 @@ def collect(args: argparse.Namespace) -> tuple[list[SourceRun], list[int]]:
     from applefit.synth.perturb import perturb_masks
 
     labels = _labels(args)
+    if args.colour is not None:
+        from applefit.synth.perturb import check_colour_degradation
+
+        check_colour_degradation(args.colour)  # before any frame is rendered
     if args.cost_repeats < 0:
         raise InputError(f"--cost-repeats must be >= 0 (0: do not time the outline work), got {args.cost_repeats}")
     cfg = load_section(GeometryConfig, "geometry", args.config)
@@ -299,11 +309,12 @@ def _measure_model(pipeline: Pipeline, frame: Frame, seed: int, run: SourceRun, 
 
 
 def _describe(args: argparse.Namespace, labels: list[str]) -> str:
+    colour = "" if args.colour is None else f"; colour image degraded: {args.colour}"
     if args.masks == "gt":
-        return "ground-truth masks and keypoints"
+        return "ground-truth masks and keypoints" + colour
     if args.masks == "model":
-        return f"detection models (masks paired with the truth at IoU >= {MATCH_MIN_IOU})"
-    return f"ground-truth masks perturbed ({', '.join(labels)}), ground-truth keypoints"
+        return f"detection models (masks paired with the truth at IoU >= {MATCH_MIN_IOU})" + colour
+    return f"ground-truth masks perturbed ({', '.join(labels)}), ground-truth keypoints" + colour
 
 
 def run(args: argparse.Namespace) -> int:
@@ -331,7 +342,7 @@ def run(args: argparse.Namespace) -> int:
         doc = {"bench": "accuracy", "masks": args.masks, "seed": args.seed, "apples": args.apples,
                "true_apples": n_true, "frames": seeds, "min_visible": args.min_visible,
                "config": None if args.config is None else str(args.config),
-               "mask_edge_sigma_px": args.mask_edge_sigma_px, "wall_s": wall, "runs": reports}
+               "mask_edge_sigma_px": args.mask_edge_sigma_px, "colour": args.colour, "wall_s": wall, "runs": reports}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         # NaN is not JSON: missing numbers are null.
         args.json.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False))

@@ -13,6 +13,15 @@ empty, so an apple the perturbation wipes out is measured as the estimator meets
   bilinearly back, thresholded at 0.5: what a YOLO-seg mask goes through, whose masks are
   combinations of low-resolution prototypes (:data:`PROTO_STRIDE_PX`);
 - :func:`perturb_masks`: one of those by name (:data:`PERTURBATIONS`) on a stack of masks.
+
+The colour image can be degraded too, the way a real camera path does it
+(``applefit bench accuracy --colour``, ``scripts/detect_sweeps.py --colour``):
+
+- :func:`jpeg`: a JPEG round trip at a quality (a ``CompressedImage`` topic; ROS's
+  ``compressed_image_transport`` writes quality 95 unless told otherwise);
+- :func:`motion_blur`: a horizontal box blur of a length, the smear of a camera moving along
+  the row during the exposure;
+- :func:`degrade_colour`: one of those by name (``jpegQ``, ``blurN``).
 """
 
 from __future__ import annotations
@@ -34,6 +43,7 @@ PROTO_STRIDE_PX = 640.0 / 104.0
 
 _KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 _NAME = re.compile(r"^(?:(dilate|erode)(\d+)|(jitter|proto))$")
+_COLOUR = re.compile(r"^(jpeg|blur)(\d+)$")
 
 
 def _check_mask(mask: np.ndarray) -> np.ndarray:
@@ -156,3 +166,48 @@ def perturb_masks(masks: np.ndarray, name: str, *, seed: int = 0) -> np.ndarray:
         else:
             out[i] = proto_round_trip(m)
     return out
+
+
+def _check_rgb(rgb: np.ndarray) -> np.ndarray:
+    image = np.asarray(rgb)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise InputError(f"rgb must be (H, W, 3) uint8, got {image.dtype} {image.shape}")
+    return image
+
+
+def jpeg(rgb: np.ndarray, quality: int) -> np.ndarray:
+    """``rgb`` (H, W, 3) uint8 after a JPEG encode and decode at ``quality`` (1-100, OpenCV's encoder)."""
+    image = _check_rgb(rgb)
+    if not 1 <= quality <= 100:
+        raise InputError(f"JPEG quality must be 1-100, got {quality}")
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(image[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise InputError("OpenCV could not encode the image as JPEG")
+    decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    if decoded is None:
+        raise InputError("OpenCV could not decode its own JPEG")
+    return np.ascontiguousarray(decoded[..., ::-1])
+
+
+def motion_blur(rgb: np.ndarray, length_px: int) -> np.ndarray:
+    """``rgb`` (H, W, 3) uint8 averaged over ``length_px`` pixels along each row (image edges reflected)."""
+    image = _check_rgb(rgb)
+    if length_px < 1:
+        raise InputError(f"motion blur length must be >= 1 px, got {length_px}")
+    kernel = np.full((1, int(length_px)), 1.0 / length_px, np.float32)
+    return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REFLECT)
+
+
+def check_colour_degradation(name: str) -> str:
+    """``name`` if :func:`degrade_colour` knows it (``jpegQ``, ``blurN``), else InputError."""
+    if _COLOUR.match(name) is None:
+        raise InputError(f"unknown colour degradation {name!r}: use jpegQ (quality 1-100) or blurN (N px)")
+    return name
+
+
+def degrade_colour(rgb: np.ndarray, name: str) -> np.ndarray:
+    """``rgb`` degraded by ``name``: ``jpegQ`` (:func:`jpeg` at quality Q) or ``blurN`` (:func:`motion_blur`, N px)."""
+    match = _COLOUR.match(check_colour_degradation(name))
+    assert match is not None  # checked above
+    kind, value = match.group(1), int(match.group(2))
+    return jpeg(rgb, value) if kind == "jpeg" else motion_blur(rgb, value)

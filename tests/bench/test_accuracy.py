@@ -145,3 +145,24 @@ def test_the_outline_cost_is_timed_on_every_apple_unless_switched_off(tmp_path, 
     off = _bench(tmp_path, cache, "--masks", "gt", "--cost-repeats", "0")
     assert "outline_work_per_apple" not in off["runs"]["gt"]["time_ms"]
     assert "## outline work" not in capsys.readouterr().out
+
+
+@pytest.mark.skipif(not BUNDLED_MODELS, reason="bundled models absent")
+def test_a_degraded_colour_image_reaches_the_detector_not_the_cache(tmp_path, cache, capsys):
+    plain = _bench(tmp_path, cache, "--masks", "model", "--cost-repeats", "0")
+    blurred = _bench(tmp_path, cache, "--masks", "model", "--cost-repeats", "0", "--colour", "blur9")
+    again = _bench(tmp_path, cache, "--masks", "model", "--cost-repeats", "0")
+    assert "colour image degraded: blur9" in capsys.readouterr().out
+    assert blurred["colour"] == "blur9"
+    assert plain["colour"] is None
+    assert blurred["frames"] == plain["frames"]
+    # The detector sees other pixels, so other masks; the cached frames stay as rendered.
+    assert blurred["runs"]["model"]["tables"] != plain["runs"]["model"]["tables"]
+    assert again["runs"]["model"]["tables"] == plain["runs"]["model"]["tables"]
+
+
+def test_an_unknown_colour_degradation_is_refused(tmp_path, capsys):
+    empty = tmp_path / "cache"
+    assert main(["bench", "accuracy", "--apples", "10", "--cache", str(empty), "--colour", "sepia"]) == 1
+    assert "unknown colour degradation 'sepia'" in capsys.readouterr().err
+    assert not empty.exists() or not any(empty.iterdir())  # refused before any frame was rendered

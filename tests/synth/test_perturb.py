@@ -1,4 +1,4 @@
-"""applefit.synth.perturb: each mask perturbation moves an exact outline by what it says."""
+"""applefit.synth.perturb: each mask perturbation moves an exact outline by what it says; colour degradations."""
 
 from __future__ import annotations
 
@@ -11,9 +11,12 @@ from applefit.synth import render_frame
 from applefit.synth.perturb import (
     PERTURBATIONS,
     check_perturbation,
+    degrade_colour,
     dilate,
     erode,
     jitter,
+    jpeg,
+    motion_blur,
     perturb_masks,
     proto_round_trip,
 )
@@ -161,3 +164,53 @@ def test_perturb_masks_on_a_rendered_frame():
     for bad in ("dilate", "blur1", "erode-1", "proto2"):
         with pytest.raises(InputError):
             check_perturbation(bad)
+
+
+def _edges_image() -> np.ndarray:
+    """A grey image with one vertical and one horizontal dark-to-bright edge."""
+    img = np.full((64, 96, 3), 40, np.uint8)
+    img[:, 48:] = 200  # vertical edge at column 48
+    img[32:, :20] = 200  # horizontal edge at row 32, left of column 20
+    return img
+
+
+def test_motion_blur_smears_along_rows_only():
+    img = _edges_image()
+    out = motion_blur(img, 7)
+    assert out.shape == img.shape
+    assert out.dtype == np.uint8
+    row = out[10, :, 0].astype(int)
+    ramp = np.flatnonzero((row > 40) & (row < 200))
+    # A 7-pixel box across a step leaves 6 pixels between the two levels, centred on the edge.
+    assert len(ramp) == 6
+    assert ramp.min() == 45
+    assert ramp.max() == 50
+    # Along a column nothing moves: the horizontal edge stays a step where the rows are uniform.
+    col = out[:, 5, 0].astype(int)
+    assert np.all(col[:32] == 40)
+    assert np.all(col[32:] == 200)
+    assert np.array_equal(motion_blur(img, 1), img)
+
+
+def test_jpeg_round_trip_loses_more_at_lower_quality():
+    rgb = render_frame(3).rgb
+    err = {q: np.abs(jpeg(rgb, q).astype(int) - rgb.astype(int)).mean() for q in (95, 80, 50)}
+    assert 0 < err[95] < err[80] < err[50] < 10
+    assert jpeg(rgb, 80).shape == rgb.shape
+    # Colour order is kept: a red patch stays red.
+    red = np.zeros((32, 32, 3), np.uint8)
+    red[..., 0] = 220
+    r = jpeg(red, 90)
+    assert r[..., 0].mean() > 200
+    assert r[..., 2].mean() < 20
+
+
+def test_degrade_colour_by_name():
+    img = _edges_image()
+    assert np.array_equal(degrade_colour(img, "blur5"), motion_blur(img, 5))
+    assert np.array_equal(degrade_colour(img, "jpeg70"), jpeg(img, 70))
+    for bad in ("blur", "jpeg", "jpeg0", "jpeg101", "blur0", "dilate1", "noise3"):
+        with pytest.raises(InputError):
+            degrade_colour(img, bad)
+    with pytest.raises(InputError):
+        motion_blur(img[..., 0], 3)
