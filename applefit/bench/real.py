@@ -84,6 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="mask source: hand (hand-drawn masks), model (bundled models) or both (default)")
     parser.add_argument("--min-iou", type=float, default=0.5,
                         help="mask IoU for a detection to count as a labelled apple found (default 0.5)")
+    parser.add_argument("--colour", default=None, metavar="NAME",
+                        help="degrade the colour images first: jpegQ (a JPEG round trip at quality Q) or blurN "
+                             "(horizontal motion blur over N px); depth and hand masks stay as recorded")
     parser.add_argument("--verbose", action="store_true", help="also print the per-view table")
     parser.add_argument("--csv", type=Path, default=None,
                         help="write the apple views in the results-CSV schema (gt_* = caliper): hand masks to "
@@ -380,10 +383,15 @@ def _json_ready(value: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from applefit.config import load_section
+    from applefit.synth.perturb import check_colour_degradation, degrade_colour
 
     t0 = time.perf_counter()
+    if args.colour is not None:
+        check_colour_degradation(args.colour)
     root = data_dir(args.data)
     frames = load_frames(root)
+    if args.colour is not None:
+        frames = [dataclasses.replace(f, rgb=degrade_colour(f.rgb, args.colour)) for f in frames]
     cfg, noise_text = noise_setting(load_section(GeometryConfig, "geometry", args.config), args.noise)
     sources = SOURCES if args.source == "both" else (args.source,)
     n_apples = sum(len(f.apples) for f in frames)
@@ -393,6 +401,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"# depth noise: {noise_text}")
     print("# error = estimate - caliper diameter; distance = median valid depth in the hand mask; the two frames "
           "show the same apples, so the views are not independent")
+    if args.colour is not None:
+        print(f"# colour images degraded: {args.colour}")
 
     results: list[SourceResult] = []
     for name in sources:
@@ -414,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
                "noise": {"choice": args.noise, "description": noise_text, "sigma_disparity_px": cfg.sigma_disparity_px,
                          "baseline_m": cfg.baseline_m, "depth_focal_px": cfg.depth_focal_px,
                          "noise_correlation_px": cfg.noise_correlation_px},
-               "min_iou": args.min_iou, "wall_s": time.perf_counter() - t0,
+               "min_iou": args.min_iou, "colour": args.colour, "wall_s": time.perf_counter() - t0,
                "sources": {r.name: summarise(r) for r in results}}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_json_ready(out), indent=1))

@@ -15,6 +15,7 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -266,6 +267,33 @@ def test_bench_real_writes_csv_and_json(tmp_path: Path) -> None:
         assert 0 < model["found"] <= model["apple_views"]
         assert 0.5 <= model["median_iou"] <= 1.0
         assert len(read_apples_csv(tmp_path / "real_model.csv")) == model["found"]
+
+
+def _bench_json(tmp_path: Path, *args: str) -> dict[str, Any]:
+    out = tmp_path / f"real_{len(list(tmp_path.iterdir()))}.json"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["bench", "real", "--json", str(out), *args]) == 0
+    data: dict[str, Any] = json.loads(out.read_text())
+    return data
+
+
+@needs_data
+def test_hand_masks_taken_as_exact_do_not_read_the_degraded_colour(tmp_path: Path) -> None:
+    """--colour reaches the frames; an exact mask is not refined, so the hand masks' sizes stay as they were."""
+    plain = _bench_json(tmp_path, "--source", "hand")
+    blurred = _bench_json(tmp_path, "--source", "hand", "--colour", "blur9")
+    assert plain["colour"] is None
+    assert blurred["colour"] == "blur9"
+    sizes = [{k: v for k, v in run["sources"]["hand"].items() if k != "time_s"}
+             for run in (plain, blurred)]
+    assert sizes[1] == sizes[0]
+
+
+def test_an_unknown_colour_degradation_is_refused_before_loading(tmp_path: Path) -> None:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["bench", "real", "--source", "hand", "--data", str(tmp_path), "--colour", "sepia"]) == 1
+    assert "unknown colour degradation 'sepia'" in err.getvalue()
 
 
 @needs_data
