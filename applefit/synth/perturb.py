@@ -17,8 +17,8 @@ empty, so an apple the perturbation wipes out is measured as the estimator meets
 The colour image can be degraded too, the way a real camera path does it
 (``applefit bench accuracy --colour``, ``scripts/detect_sweeps.py --colour``):
 
-- :func:`jpeg`: a JPEG round trip at a quality (a ``CompressedImage`` topic; ROS's
-  ``compressed_image_transport`` writes quality 95 unless told otherwise);
+- :func:`jpeg`: a JPEG round trip at a quality (a recorded ``CompressedImage`` topic: its
+  publisher's quality setting, e.g. 95 by default for ROS 2's turbojpeg_compressed_image_transport);
 - :func:`motion_blur`: a horizontal box blur of a length, the smear of a camera moving along
   the row during the exposure;
 - :func:`degrade_colour`: one of those by name (``jpegQ``, ``blurN``).
