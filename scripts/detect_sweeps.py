@@ -24,10 +24,11 @@ import numpy as np
 from scipy.stats import mannwhitneyu
 
 from applefit.detect import BUNDLED_KEYPOINTS, BUNDLED_SEG, Detections, mask_boxes
+from applefit.detect.decode import greedy_match
 from applefit.pipeline import Pipeline, RGBDFrame
 from applefit.synth import Frame, render_frame
 from applefit.synth.perturb import check_colour_degradation, degrade_colour
-from applefit.training.evaluate import RecallStats, greedy_match, mask_iou, matched_keypoints, whole_visible
+from applefit.training.evaluate import RecallStats, mask_iou, matched_keypoints, whole_visible
 from applefit.training.labels import keep_instances, visible_in_image
 
 TEST_SEED = 200_000

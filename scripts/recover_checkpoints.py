@@ -278,7 +278,7 @@ def compare_predictions(pt: Path, onnx_path: Path, task: str, imgsz: int, *, fra
     from ultralytics.utils import ops
 
     from applefit.detect import YoloModel, box_iou
-    from applefit.training.evaluate import greedy_match
+    from applefit.detect.decode import greedy_match
 
     yolo = YOLO(str(pt))
     ours = YoloModel(onnx_path, task=task)

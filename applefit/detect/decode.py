@@ -95,6 +95,24 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarr
     return order[np.asarray(keep, dtype=np.int64)]
 
 
+def greedy_match(iou: np.ndarray, threshold: float) -> np.ndarray:
+    """For each row the matched column or -1: highest IoU pairs first, one-to-one, IoU >= ``threshold``."""
+    n, m = iou.shape
+    out = np.full(n, -1, dtype=np.int64)
+    if n == 0 or m == 0:
+        return out
+    order = np.argsort(-iou, axis=None, kind="stable")
+    used_r, used_c = np.zeros(n, bool), np.zeros(m, bool)
+    for flat in order:  # loop over pairs of detections, a few hundred at most
+        r, c = divmod(int(flat), m)
+        if iou[r, c] < threshold:
+            break
+        if not used_r[r] and not used_c[c]:
+            out[r] = c
+            used_r[r] = used_c[c] = True
+    return out
+
+
 def select(pred: np.ndarray, *, nc: int, conf: float, iou: float, max_det: int,
            end2end: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Threshold + NMS on one image's raw output; returns input-pixel xyxy boxes, scores, classes, extra."""
@@ -265,6 +283,57 @@ def decode_segment(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, conf: f
     # ultralytics drops detections whose cropped mask is empty at input size
     return Detections(boxes=lb.boxes_to_orig(boxes[keep]), scores=scores[keep].astype(np.float32),
                       classes=classes[keep], masks=masks[keep])
+
+
+def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray], lb: Letterbox, *, nc: int,
+                            conf: float, iou: float, max_det: int, end2end: bool = False, retina_masks: bool = False,
+                            pair_iou: float = 0.5) -> Detections:
+    """Detections merged from a segment model's outputs on the input and on its mirror image (left-right).
+
+    The mirrored view is flipped back, then each view is thresholded and NMS'd on its own.
+    Detections of the two views whose boxes overlap by at least ``pair_iou`` (same class, one
+    to one, best first) are one apple: box and score are the two views' means, and the mask
+    is made from the mean of the two views' logits (the prototype cells fall on the apple's
+    outline differently in each view, so either's grid error is halved where they differ).
+    A detection found in one view only keeps its own box, score and logits. The merged list
+    goes through NMS once more (``iou``) and masks are decoded as :func:`decode_segment`.
+    """
+    pred, protos = _split_segment_outputs(outputs)
+    pred_m, protos_m = _split_segment_outputs(mirrored)
+    width = lb.input_shape[1]
+    pred_m = pred_m.copy()
+    if end2end:  # rows x1, y1, x2, y2, ...
+        x1 = pred_m[..., 0].copy()
+        pred_m[..., 0], pred_m[..., 2] = width - pred_m[..., 2], width - x1
+    else:  # rows cx, cy, w, h, ... per anchor column
+        pred_m[:, 0, :] = width - pred_m[:, 0, :]
+    protos_m = protos_m[..., ::-1]
+    a = select(pred[0], nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=end2end)
+    b = select(pred_m[0], nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=end2end)
+    offset_a = (a[2][:, None] * MAX_WH).astype(np.float32)
+    offset_b = (b[2][:, None] * MAX_WH).astype(np.float32)
+    partner = greedy_match(box_iou(a[0] + offset_a, b[0] + offset_b), pair_iou)
+    paired = partner >= 0
+    alone_b = np.ones(len(b[0]), dtype=bool)
+    alone_b[partner[paired]] = False
+    c = a[3].shape[1]
+    zeros_a, zeros_b = np.zeros((len(a[0]), c), np.float32), np.zeros((int(alone_b.sum()), c), np.float32)
+    both_a, both_b = a[3][paired] / 2, b[3][partner[paired]] / 2
+    # Coefficients over the two views' prototypes stacked: (own, mirrored) halves.
+    coeffs = np.concatenate([
+        np.concatenate([both_a, both_b], axis=1),
+        np.concatenate([a[3][~paired], zeros_a[~paired]], axis=1),
+        np.concatenate([zeros_b, b[3][alone_b]], axis=1),
+    ]).astype(np.float32)
+    boxes = np.concatenate([(a[0][paired] + b[0][partner[paired]]) / 2, a[0][~paired], b[0][alone_b]])
+    scores = np.concatenate([(a[1][paired] + b[1][partner[paired]]) / 2, a[1][~paired], b[1][alone_b]])
+    classes = np.concatenate([a[2][paired], a[2][~paired], b[2][alone_b]])
+    keep = nms(boxes + (classes[:, None] * MAX_WH).astype(np.float32), scores, iou)[:max_det]
+    stacked = np.concatenate([protos[0], protos_m[0]], axis=0)
+    masks, nonempty = decode_masks(stacked, coeffs[keep], boxes[keep], lb, native=retina_masks)
+    keep = keep[nonempty]
+    return Detections(boxes=lb.boxes_to_orig(boxes[keep]), scores=scores[keep].astype(np.float32),
+                      classes=classes[keep], masks=masks[nonempty])
 
 
 def decode_pose(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, kpt_shape: tuple[int, int], conf: float,

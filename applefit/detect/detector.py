@@ -68,6 +68,11 @@ class DetectConfig:
     # (ultralytics' retina_masks=True) instead of being made binary at the input size and scaled
     # up (ultralytics predict's default; false gives the same masks as it).
     retina_masks: bool = False
+    # Run the segmentation model on the image and on its left-right mirror image and merge the two
+    # views (test-time augmentation, applefit.detect.decode.decode_segment_mirrored): an apple one
+    # view misses the other may find, and a mask both find is made from both views' logits. Costs a
+    # second segmentation pass; false gives ultralytics predict's detections.
+    mirrored: bool = True
     # Channel order of the images given to Detector.detect(): RealSense publishes rgb8.
     channels: str = "rgb"
     # Score and NMS IoU thresholds (ultralytics predict defaults: 0.25, 0.7).
@@ -272,7 +277,7 @@ class Detector:
             pending = self._pose_thread.submit(pose_model.predict, rgb, channels=c.channels, conf=c.pose_conf,
                                                iou=c.iou, max_det=c.max_det, rect=rect)
         seg = self.seg_model.predict(rgb, channels=c.channels, conf=conf, iou=c.iou, max_det=c.max_det, rect=rect,
-                                     retina_masks=c.retina_masks)
+                                     retina_masks=c.retina_masks, mirrored=c.mirrored)
         assert seg.masks is not None  # a segment model always decodes masks
         n = len(seg)
         pose = None

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from applefit.detect.decode import Detections, decode_pose, decode_segment
+from applefit.detect.decode import Detections, decode_pose, decode_segment, decode_segment_mirrored
 from applefit.detect.preprocess import CHANNEL_ORDERS, LETTERBOX_MODES, Letterbox, check_image, to_input_tensor
 from applefit.errors import InputError, ModelError
 
@@ -94,20 +94,35 @@ class YoloModel:
         auto = self.letterbox_mode == "auto" if rect is None else rect
         return Letterbox.compute(image_shape, self.info.imgsz, stride=self.info.stride, auto=auto and self.info.dynamic)
 
-    def raw(self, image: np.ndarray, *, channels: str = "rgb",
-            rect: bool | None = None) -> tuple[list[np.ndarray], Letterbox]:
-        """Run the network; returns the raw outputs and the letterbox used (``rect``: see :meth:`letterbox`)."""
+    def raw(self, image: np.ndarray, *, channels: str = "rgb", rect: bool | None = None,
+            mirrored: bool = False) -> tuple[list[np.ndarray], Letterbox]:
+        """Run the network; returns the raw outputs and the letterbox used (``rect``: see :meth:`letterbox`).
+
+        ``mirrored``: the outputs are twice as many, those of the input tensor and then those of
+        its left-right mirror image (see :meth:`decode`).
+        """
         check_image(image)
         lb = self.letterbox(image.shape[:2], rect=rect)
         x = to_input_tensor(image, lb, channels=channels, dtype=self.info.input_dtype)
         outputs = self.session.run(self._output_names, {self._input_name: x})
+        if mirrored:
+            outputs += self.session.run(self._output_names, {self._input_name: np.ascontiguousarray(x[..., ::-1])})
         return [np.asarray(o, dtype=np.float32) for o in outputs], lb
 
     def decode(self, outputs: list[np.ndarray], lb: Letterbox, *, conf: float = 0.25, iou: float = 0.7,
-               max_det: int = 300, retina_masks: bool = False) -> Detections:
-        """Post-process raw outputs (see :mod:`applefit.detect.decode`; ``retina_masks``: segment models)."""
+               max_det: int = 300, retina_masks: bool = False, mirrored: bool = False) -> Detections:
+        """Post-process raw outputs (see :mod:`applefit.detect.decode`; ``retina_masks``: segment models).
+
+        ``mirrored`` (segment models): ``outputs`` are those of :meth:`raw` with ``mirrored``, and
+        the two views are merged (:func:`applefit.detect.decode.decode_segment_mirrored`).
+        """
         _check_thresholds(conf, iou)
         nc = len(self.info.names)
+        _check_mirrored(mirrored, self.info.task)
+        if mirrored:
+            half = len(outputs) // 2
+            return decode_segment_mirrored(outputs[:half], outputs[half:], lb, nc=nc, conf=conf, iou=iou,
+                                           max_det=max_det, end2end=self.info.end2end, retina_masks=retina_masks)
         if self.info.task == "segment":
             return decode_segment(outputs, lb, nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=self.info.end2end,
                                   retina_masks=retina_masks)
@@ -116,18 +131,29 @@ class YoloModel:
                            end2end=self.info.end2end)
 
     def predict(self, image: np.ndarray, *, channels: str = "rgb", conf: float = 0.25, iou: float = 0.7,
-                max_det: int = 300, rect: bool | None = None, retina_masks: bool = False) -> Detections:
+                max_det: int = 300, rect: bool | None = None, retina_masks: bool = False,
+                mirrored: bool = False) -> Detections:
         """Detections in ``image`` (H, W, 3) uint8; ``channels`` is its order, "rgb" or "bgr".
 
         ``rect``: minimum-rectangle (True) or square (False) input for a dynamic-shape model;
         None = the model's ``letterbox`` mode ("auto" unless set otherwise). ``retina_masks``
         (segment models): masks resampled from the prototypes straight to the image's pixels,
         as ultralytics' option of that name (:func:`applefit.detect.decode.decode_masks`).
+        ``mirrored`` (segment models): the network also runs on the left-right mirror image and
+        the two views' detections are merged (test-time augmentation; twice the network's cost).
+        The defaults give ultralytics' ``predict`` results.
         """
         if channels not in CHANNEL_ORDERS:
             raise InputError(f"channels must be one of {CHANNEL_ORDERS}, got {channels!r}")
-        outputs, lb = self.raw(image, channels=channels, rect=rect)
-        return self.decode(outputs, lb, conf=conf, iou=iou, max_det=max_det, retina_masks=retina_masks)
+        _check_mirrored(mirrored, self.info.task)
+        outputs, lb = self.raw(image, channels=channels, rect=rect, mirrored=mirrored)
+        return self.decode(outputs, lb, conf=conf, iou=iou, max_det=max_det, retina_masks=retina_masks,
+                           mirrored=mirrored)
+
+
+def _check_mirrored(mirrored: bool, task: str) -> None:
+    if mirrored and task != "segment":
+        raise InputError(f"mirrored (left-right test-time augmentation) is for segment models, not {task!r} ones")
 
 
 def _check_thresholds(conf: float, iou: float) -> None:

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from applefit.detect.decode import Detections, box_iou, mask_boxes
+from applefit.detect.decode import Detections, box_iou, greedy_match, mask_boxes
 from applefit.detect.detector import Detector as AppleDetector
 from applefit.errors import InputError
 from applefit.training.labels import keep_instances, visible_in_image
@@ -38,24 +38,6 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     union = a2.sum(1)[:, None] + b2.sum(1)[None, :] - inter
     iou: np.ndarray = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
     return iou
-
-
-def greedy_match(iou: np.ndarray, threshold: float) -> np.ndarray:
-    """For each row (truth) the matched column (detection) or -1: highest IoU pairs first, one-to-one."""
-    n, m = iou.shape
-    out = np.full(n, -1, dtype=np.int64)
-    if n == 0 or m == 0:
-        return out
-    order = np.argsort(-iou, axis=None, kind="stable")
-    used_r, used_c = np.zeros(n, bool), np.zeros(m, bool)
-    for flat in order:
-        r, c = divmod(int(flat), m)
-        if iou[r, c] < threshold:
-            break
-        if not used_r[r] and not used_c[c]:
-            out[r] = c
-            used_r[r] = used_c[c] = True
-    return out
 
 
 @dataclass(slots=True)

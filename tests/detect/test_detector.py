@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from applefit.detect import BUNDLED_POSE, DetectConfig, Detector
+from applefit.detect.decode import greedy_match
 from applefit.errors import ConfigError, ModelError
 from applefit.synth import Frame
-from applefit.training.evaluate import RecallStats, greedy_match, mask_iou
+from applefit.training.evaluate import RecallStats, mask_iou
 from tests.support import BUNDLED_MODELS
 
 pytestmark = pytest.mark.skipif(not BUNDLED_MODELS, reason="bundled models absent")
@@ -169,3 +170,25 @@ def test_the_pose_model_in_its_own_thread_gives_the_same_detections(pose_detecto
         assert a.pose is not None
         assert b.pose is not None
         np.testing.assert_array_equal(a.pose.boxes, b.pose.boxes)
+
+
+def test_with_the_mirrored_view_an_image_and_its_mirror_give_mirrored_detections(
+        detector: Detector, held_out_frames: list[Frame]) -> None:
+    assert detector.config.mirrored  # the default
+    single = Detector(detector.seg_model, keypoint_model=detector.keypoint_model, verify_model=detector.verify_model,
+                      config=dataclasses.replace(detector.config, mirrored=False))
+    asymmetric = 0
+    for f in held_out_frames[:3]:
+        flipped = np.ascontiguousarray(f.rgb[:, ::-1])
+        a, b = detector.detect(f.rgb), detector.detect(flipped)
+        assert len(a) == len(b) > 0
+        np.testing.assert_allclose(a.scores, b.scores, atol=1e-4)
+        w = f.rgb.shape[1]
+        np.testing.assert_allclose(a.boxes, np.column_stack([w - b.boxes[:, 2], b.boxes[:, 1], w - b.boxes[:, 0],
+                                                             b.boxes[:, 3]]), atol=0.5)
+        # Masks agree up to the box crop's half-open pixel convention (ultralytics'), which is not
+        # symmetric: a column more or less at each side of an apple 30 px across.
+        assert np.diag(mask_iou(a.masks, b.masks[:, :, ::-1])).min() > 0.85
+        s, t = single.detect(f.rgb), single.detect(flipped)
+        asymmetric += len(s) != len(t) or not np.allclose(s.scores, t.scores, atol=1e-4)
+    assert asymmetric > 0  # one view alone is not symmetric: the test can tell the merge from one view

@@ -13,7 +13,8 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, YoloModel
+from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, Letterbox, YoloModel
+from applefit.detect.decode import decode_segment, decode_segment_mirrored
 from applefit.errors import InputError, ModelError
 
 IN = 64  # input size of the hand-built models: anchors (64/8)^2 + (64/16)^2 + (64/32)^2
@@ -180,3 +181,63 @@ def test_bad_images_and_options_are_input_errors(tmp_path: Path) -> None:
         model.predict(np.zeros((48, 64, 3), np.uint8), conf=1.5)
     with pytest.raises(InputError, match="numpy array"):
         model.predict([[0, 0, 0]])  # type: ignore[arg-type]  # a wrong type on purpose: the check under test
+
+
+def mirror_of(outputs: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """The outputs a model gives on the left-right mirror of its input, if it sees the same apples."""
+    out, protos = outputs["output0"].copy(), outputs["output1"]
+    out[0, 0] = IN - out[0, 0]
+    return [out, np.ascontiguousarray(protos[..., ::-1])]
+
+
+def test_mirrored_views_that_agree_give_the_single_view_detections() -> None:
+    lb = Letterbox.compute((48, 64), (IN, IN))
+    views = seg_outputs()
+    single = decode_segment(list(views.values()), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
+    both = decode_segment_mirrored(list(views.values()), mirror_of(views), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
+    assert len(both) == len(single) == 2
+    np.testing.assert_allclose(both.boxes, single.boxes, atol=1e-4)
+    np.testing.assert_allclose(both.scores, single.scores, atol=1e-6)
+    assert both.masks is not None
+    assert single.masks is not None
+    np.testing.assert_array_equal(both.masks, single.masks)
+
+
+def test_mirrored_views_average_what_both_see_and_keep_what_one_sees() -> None:
+    lb = Letterbox.compute((48, 64), (IN, IN))
+    views = seg_outputs()
+    other = seg_outputs()
+    other["output0"][0, 4, 3] = 0.0  # the mirrored view misses detection 3
+    other["output0"][0, 4, 0] = 0.7  # and scores detection 0 lower
+    other["output0"][0, 4, 1] = 0.0  # (without its near duplicate, which would win that view's NMS)
+    # ... and draws detection 0's prototype region two cells (8 input px) further right.
+    other["output1"][0, 0] = -1.0
+    other["output1"][0, 0, 4:10, 5:11] = 1.0
+    det = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
+    assert len(det) == 2
+    np.testing.assert_allclose(det.scores, [0.8, 0.6], atol=1e-6)  # the mean; detection 3 on its own score
+    np.testing.assert_allclose(det.boxes, [[16, 12, 32, 28], [43, 17, 53, 27]], atol=1e-4)
+    assert det.masks is not None
+    # The mean logit is +10 on the cells both views' regions cover (from input column 20 on) and 0 on
+    # cell 4 (columns 16-20), which only one covers: upsampled bilinearly, it is positive from that
+    # cell's centre on (column 18), where one view alone is positive from column 12; cut to the box (16-32).
+    expected = np.zeros((48, 64), bool)
+    expected[12:28, 18:32] = True
+    np.testing.assert_array_equal(det.masks[0], expected)
+    expected = np.zeros((48, 64), bool)
+    expected[17:27, 43:53] = True
+    np.testing.assert_array_equal(det.masks[1], expected)
+
+
+def test_mirrored_runs_the_network_twice_and_is_for_segment_models(tmp_path: Path) -> None:
+    model = YoloModel(const_model(tmp_path / "seg.onnx", seg_outputs(), SEG_META), task="segment")
+    image = np.zeros((48, 64, 3), np.uint8)
+    outputs, _ = model.raw(image, mirrored=True)
+    assert len(outputs) == 4
+    # A constant model "sees" detection 0 at x 16-32 in both views: mirrored back, the second is at 32-48.
+    det = model.predict(image, mirrored=True)
+    assert np.any(np.all(np.isclose(det.boxes, [32, 12, 48, 28], atol=1e-4), axis=1))
+    pose = YoloModel(const_model(tmp_path / "pose.onnx", {"output0": np.zeros((1, 4 + 1 + 9, A))}, POSE_META),
+                     task="pose")
+    with pytest.raises(InputError, match="segment"):
+        pose.predict(image, mirrored=True)

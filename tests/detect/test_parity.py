@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from applefit.detect import BUNDLED_POSE, BUNDLED_SEG, YoloModel, box_iou
-from applefit.training.evaluate import greedy_match
+from applefit.detect.decode import greedy_match
 from tests.support import FIXTURES
 
 FIX = FIXTURES / "detect"
