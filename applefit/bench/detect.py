@@ -49,6 +49,7 @@ from applefit.detect import (
     YoloModel,
 )
 from applefit.detect.match import match_pose_to_masks
+from applefit.detect.model import MIRROR_MODES
 from applefit.detect.preprocess import to_input_tensor
 from applefit.pipeline import DETECT_WORKERS, Pipeline
 
@@ -67,6 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--verify-model", type=Path, default=None,
                         help="apple verifier ONNX model (default: bundled with the bundled segmentation model)")
     parser.add_argument("--no-verify", action="store_true", help="time the chain without the apple verifier")
+    parser.add_argument("--mirrored", choices=MIRROR_MODES, default=DetectConfig().mirrored,
+                        help="detect.mirrored of the timed chain: the segmentation model also on the mirror image "
+                             f"(mean, union) or on the image alone (off); default {DetectConfig().mirrored}")
     parser.add_argument("--imgsz", type=int, action="append", default=None,
                         help="input size(s) for dynamic-shape models (default 640 and 320)")
     parser.add_argument("--frames", type=int, default=4, help="synthetic frames to cycle through (default 4)")
@@ -146,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
                          workers=args.detect_workers,
                          seg_path=seg_paths[0], pose_path=pose_paths[0],
                          keypoint_path=None if args.pose else (args.keypoint_model or BUNDLED_KEYPOINTS),
-                         verify_path=_verify_path(args, seg_paths[0]))
+                         verify_path=_verify_path(args, seg_paths[0]), mirrored=args.mirrored)
         print_comparison(result)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -179,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
                 out["models"].append({"path": str(path), "task": task, "input": [ih, iw], "network_ms": net,
                                       "preprocess_ms": pre, "decode_ms": dec})
 
-    cfg = DetectConfig(threads=args.threads)
+    cfg = DetectConfig(threads=args.threads, mirrored=args.mirrored)
     seg = YoloModel(seg_paths[0], task="segment", threads=args.threads)
     pose = YoloModel(pose_paths[0], task="pose", threads=args.threads)
     keypoints = KeypointModel(args.keypoint_model or BUNDLED_KEYPOINTS, threads=args.threads)
@@ -214,7 +218,12 @@ def run(args: argparse.Namespace) -> int:
     detect_frames = itertools.cycle(frames)
     det_ms = _median_ms(lambda: detector.detect(next(detect_frames).rgb), args.repeat)
     print(f"  {det_ms:.1f} ms with the keypoint model{' and the verifier' if verify else ''} "
-          "(the default; target <= 150 ms)")
+          f"(detect.mirrored: {args.mirrored}; target <= 150 ms)")
+    other = dataclasses.replace(cfg, mirrored="off" if cfg.mirrored != "off" else "mean")
+    other_ms = _median_ms(lambda: Detector(seg, keypoint_model=keypoints, verify_model=verify, config=other)
+                          .detect(next(detect_frames).rgb), args.repeat)
+    print(f"  {other_ms:.1f} ms with detect.mirrored: {other.mirrored}")
+    out["pipeline_other_mirrored_detect_ms"] = other_ms
     pose_ms = _median_ms(lambda: pose_detector.detect(next(detect_frames).rgb), args.repeat)
     print(f"  {pose_ms:.1f} ms with the pose model instead (detect.keypoints: pose), in its own thread")
     # The pose model's own thread (detect.parallel_models) against one model after the other.

@@ -41,6 +41,7 @@ from applefit.detect import (
     BUNDLED_POSE,
     BUNDLED_SEG,
     BUNDLED_VERIFY,
+    DetectConfig,
     box_iou,
 )
 from applefit.errors import AppleFitError
@@ -101,22 +102,23 @@ class ThesisChain:
 def compare(frames: list[Any], *, repeat: int, threads: int = 0, workers: int = DETECT_WORKERS,
             seg_path: Path = BUNDLED_SEG,
             pose_path: Path = BUNDLED_POSE, keypoint_path: Path | None = BUNDLED_KEYPOINTS,
-            verify_path: Path | None = BUNDLED_VERIFY) -> dict[str, Any]:
+            verify_path: Path | None = BUNDLED_VERIFY, mirrored: str = DetectConfig().mirrored) -> dict[str, Any]:
     """Time both chains on ``frames`` (synthetic frames: rgb, depth, intrinsics), interleaved; ms per frame.
 
     applefit's chain is its default: the keypoint model (``keypoint_path``; None: the pose
-    model) and the apple verifier (``verify_path``; None: none).
+    model), the apple verifier (``verify_path``; None: none) and the mirrored view
+    (``mirrored``: ``detect.mirrored``; "off" runs the segmentation network once, as ultralytics does).
 
     Each side is timed as a whole and in its two parts: detection (networks and decoding)
     and the per-apple step (the thesis's circle; applefit's geometry).
     """
     thesis = ThesisChain(seg_path, pose_path)
     pipe = _pipeline(threads, seg_path=seg_path, pose_path=pose_path, keypoint_path=keypoint_path,
-                     verify_path=verify_path)
+                     verify_path=verify_path, mirrored=mirrored)
     # `applefit run` opens one onnxruntime thread per model (Pipeline.from_config): its two threads then
     # share the cores with the geometry instead of fighting it, so the whole passes use that setting.
     run_pipe = pipe if threads else _pipeline(1, seg_path=seg_path, pose_path=pose_path, keypoint_path=keypoint_path,
-                                              verify_path=verify_path)
+                                              verify_path=verify_path, mirrored=mirrored)
     inputs = [(np.ascontiguousarray(f.rgb[..., ::-1]), f.depth.astype(np.float64) * 0.001,
                RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics, stamp_ns=k * FRAME_NS))
               for k, f in enumerate(frames)]
@@ -157,7 +159,7 @@ def compare(frames: list[Any], *, repeat: int, threads: int = 0, workers: int = 
                                              / len(inputs))
     overlapped = {k: 1e3 * float(np.median(v)) for k, v in passes.items()}
     return {"frames": len(inputs), "repeat": repeat, "threads": threads, "run_threads": threads or 1,
-            "workers": workers, "median_ms": ms,
+            "mirrored": mirrored, "workers": workers, "median_ms": ms,
             "apples_per_frame": {k: v / runs for k, v in counts.items()},
             "throughput_ratio": ms["ultralytics_thesis"] / ms["applefit"],
             "overlapped_ms_per_frame": overlapped,
@@ -165,7 +167,7 @@ def compare(frames: list[Any], *, repeat: int, threads: int = 0, workers: int = 
 
 
 def _pipeline(threads: int, *, seg_path: Path, pose_path: Path, keypoint_path: Path | None,
-              verify_path: Path | None) -> Pipeline:
+              verify_path: Path | None, mirrored: str = DetectConfig().mirrored) -> Pipeline:
     """applefit's chain as ``Pipeline.from_config`` builds it (as ``applefit run`` does) on these ONNX files,
     with ``threads`` onnxruntime threads per model (0: all cores)."""
     models: dict[str, str] = {"seg_model": str(seg_path)}
@@ -174,7 +176,7 @@ def _pipeline(threads: int, *, seg_path: Path, pose_path: Path, keypoint_path: P
     else:
         models |= {"keypoints": "pose", "pose_model": str(pose_path)}
     models |= {"verify": "on", "verify_model": str(verify_path)} if verify_path is not None else {"verify": "off"}
-    return Pipeline.from_config(threads=threads, **models)
+    return Pipeline.from_config(threads=threads, mirrored=mirrored, **models)
 
 
 def _overlapped(pipe: Pipeline, frames: list[RGBDFrame], *, workers: int) -> float:
@@ -195,7 +197,8 @@ def print_comparison(result: dict[str, Any]) -> None:
     print(f"  ultralytics predict (seg + pose) + thesis circle: {ms['ultralytics_thesis']:7.1f} ms "
           f"(predict {ms['ultralytics_predict']:.1f} + circle {ms['thesis_step']:.1f}), "
           f"{n['ultralytics_thesis']:.1f} apples a frame")
-    print(f"  applefit Pipeline.process (detection + geometry): {ms['applefit']:7.1f} ms "
+    print(f"  applefit Pipeline.process (detection + geometry; detect.mirrored: {result['mirrored']}): "
+          f"{ms['applefit']:7.1f} ms "
           f"(detection {ms['applefit_detect']:.1f} + geometry {ms['applefit_geometry']:.1f}), "
           f"{n['applefit']:.1f} apples a frame")
     print(f"  applefit throughput: {result['throughput_ratio']:.2f}x, one step after the other")

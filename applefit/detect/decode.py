@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from applefit.detect.preprocess import Letterbox
+from applefit.errors import InputError
 
 #: ultralytics offsets boxes by class * MAX_WH so that NMS never suppresses across classes.
 MAX_WH = 7680
@@ -285,19 +286,31 @@ def decode_segment(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, conf: f
                       classes=classes[keep], masks=masks[keep])
 
 
+#: How :func:`decode_segment_mirrored` merges the two views: the mean of their scores (a view that
+#: does not see an apple counts 0 there) or their union (an apple one view sees is kept on its score).
+MIRROR_MERGES = ("mean", "union")
+#: With ``merge="mean"``, a view's score under this share of ``conf`` counts as 0 (it is not looked for).
+MEAN_FLOOR = 0.25
+
+
 def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray], lb: Letterbox, *, nc: int,
                             conf: float, iou: float, max_det: int, end2end: bool = False, retina_masks: bool = False,
-                            pair_iou: float = 0.5) -> Detections:
+                            merge: str = "mean", pair_iou: float = 0.5) -> Detections:
     """Detections merged from a segment model's outputs on the input and on its mirror image (left-right).
 
     The mirrored view is flipped back, then each view is thresholded and NMS'd on its own.
     Detections of the two views whose boxes overlap by at least ``pair_iou`` (same class, one
-    to one, best first) are one apple: box and score are the two views' means, and the mask
-    is made from the mean of the two views' logits (the prototype cells fall on the apple's
-    outline differently in each view, so either's grid error is halved where they differ).
-    A detection found in one view only keeps its own box, score and logits. The merged list
-    goes through NMS once more (``iou``) and masks are decoded as :func:`decode_segment`.
+    to one, best first) are one object: its box is the two views' mean, and its mask is made
+    from the mean of the two views' logits (the prototype cells fall on the outline differently
+    in each view, so either's grid error is halved where they differ). Its score is the mean
+    of the two views' (``merge="mean"``: an object one view does not see scores half its score
+    in the other, so a detection must be sure in both views, or very sure in one) or, with
+    ``merge="union"``, an object one view alone sees keeps its own score and logits (more of
+    the objects near the threshold are found, true and false alike). The merged detections
+    above ``conf`` go through NMS once more (``iou``) and masks are decoded as :func:`decode_segment`.
     """
+    if merge not in MIRROR_MERGES:
+        raise InputError(f"merge must be one of {MIRROR_MERGES}, got {merge!r}")
     pred, protos = _split_segment_outputs(outputs)
     pred_m, protos_m = _split_segment_outputs(mirrored)
     width = lb.input_shape[1]
@@ -308,8 +321,9 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
     else:  # rows cx, cy, w, h, ... per anchor column
         pred_m[:, 0, :] = width - pred_m[:, 0, :]
     protos_m = protos_m[..., ::-1]
-    a = select(pred[0], nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=end2end)
-    b = select(pred_m[0], nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=end2end)
+    floor = conf * MEAN_FLOOR if merge == "mean" else conf
+    a = select(pred[0], nc=nc, conf=floor, iou=iou, max_det=max_det, end2end=end2end)
+    b = select(pred_m[0], nc=nc, conf=floor, iou=iou, max_det=max_det, end2end=end2end)
     offset_a = (a[2][:, None] * MAX_WH).astype(np.float32)
     offset_b = (b[2][:, None] * MAX_WH).astype(np.float32)
     partner = greedy_match(box_iou(a[0] + offset_a, b[0] + offset_b), pair_iou)
@@ -325,10 +339,13 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
         np.concatenate([a[3][~paired], zeros_a[~paired]], axis=1),
         np.concatenate([zeros_b, b[3][alone_b]], axis=1),
     ]).astype(np.float32)
+    alone = 0.5 if merge == "mean" else 1.0
     boxes = np.concatenate([(a[0][paired] + b[0][partner[paired]]) / 2, a[0][~paired], b[0][alone_b]])
-    scores = np.concatenate([(a[1][paired] + b[1][partner[paired]]) / 2, a[1][~paired], b[1][alone_b]])
+    scores = np.concatenate([(a[1][paired] + b[1][partner[paired]]) / 2, alone * a[1][~paired],
+                             alone * b[1][alone_b]])
     classes = np.concatenate([a[2][paired], a[2][~paired], b[2][alone_b]])
-    keep = nms(boxes + (classes[:, None] * MAX_WH).astype(np.float32), scores, iou)[:max_det]
+    sure = np.nonzero(scores > conf)[0]
+    keep = sure[nms(boxes[sure] + (classes[sure, None] * MAX_WH).astype(np.float32), scores[sure], iou)[:max_det]]
     stacked = np.concatenate([protos[0], protos_m[0]], axis=0)
     masks, nonempty = decode_masks(stacked, coeffs[keep], boxes[keep], lb, native=retina_masks)
     keep = keep[nonempty]

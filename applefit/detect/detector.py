@@ -20,7 +20,7 @@ from applefit.config import load_section
 from applefit.detect.decode import Detections
 from applefit.detect.keypoints import KeypointModel
 from applefit.detect.match import match_pose_to_masks
-from applefit.detect.model import YoloModel
+from applefit.detect.model import MIRROR_MODES, YoloModel
 from applefit.detect.preprocess import CHANNEL_ORDERS, LETTERBOX_MODES, check_image
 from applefit.detect.tiles import Window, auto_grid, merge_window_masks, parse_tiles, paste, tile_windows, window_masks
 from applefit.detect.verify import VerifyModel
@@ -68,11 +68,13 @@ class DetectConfig:
     # (ultralytics' retina_masks=True) instead of being made binary at the input size and scaled
     # up (ultralytics predict's default; false gives the same masks as it).
     retina_masks: bool = False
-    # Run the segmentation model on the image and on its left-right mirror image and merge the two
-    # views (test-time augmentation, applefit.detect.decode.decode_segment_mirrored): an apple one
-    # view misses the other may find, and a mask both find is made from both views' logits. Costs a
-    # second segmentation pass; false gives ultralytics predict's detections.
-    mirrored: bool = True
+    # Run the segmentation model on the image and on its left-right mirror image too and merge the
+    # two views (test-time augmentation, applefit.detect.decode.decode_segment_mirrored): a mask
+    # both views find is made from both views' logits. "mean": a detection's score is the two
+    # views' mean (one view not seeing it counts 0); "union": an apple one view alone finds is
+    # kept on its own score (more apples found, and more leaves); "off": one view, as ultralytics
+    # predict. Costs a second segmentation pass.
+    mirrored: str = "mean"
     # Channel order of the images given to Detector.detect(): RealSense publishes rgb8.
     channels: str = "rgb"
     # Score and NMS IoU thresholds (ultralytics predict defaults: 0.25, 0.7).
@@ -130,6 +132,8 @@ class DetectConfig:
             raise ConfigError(f"detect.channels must be one of {CHANNEL_ORDERS}, got {self.channels!r}")
         if self.letterbox not in LETTERBOX_MODES:
             raise ConfigError(f"detect.letterbox must be one of {LETTERBOX_MODES}, got {self.letterbox!r}")
+        if self.mirrored not in MIRROR_MODES:
+            raise ConfigError(f"detect.mirrored must be one of {MIRROR_MODES}, got {self.mirrored!r}")
         if self.verify not in VERIFY_MODES:
             raise ConfigError(f"detect.verify must be one of {VERIFY_MODES}, got {self.verify!r}")
         for name in ("conf", "iou", "pose_conf", "kpt_conf", "match_min_iou", "verify_min"):

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from applefit.detect.decode import Detections, decode_pose, decode_segment, decode_segment_mirrored
+from applefit.detect.decode import MIRROR_MERGES, Detections, decode_pose, decode_segment, decode_segment_mirrored
 from applefit.detect.preprocess import CHANNEL_ORDERS, LETTERBOX_MODES, Letterbox, check_image, to_input_tensor
 from applefit.errors import InputError, ModelError
 
@@ -110,19 +110,21 @@ class YoloModel:
         return [np.asarray(o, dtype=np.float32) for o in outputs], lb
 
     def decode(self, outputs: list[np.ndarray], lb: Letterbox, *, conf: float = 0.25, iou: float = 0.7,
-               max_det: int = 300, retina_masks: bool = False, mirrored: bool = False) -> Detections:
+               max_det: int = 300, retina_masks: bool = False, mirrored: str = "off") -> Detections:
         """Post-process raw outputs (see :mod:`applefit.detect.decode`; ``retina_masks``: segment models).
 
-        ``mirrored`` (segment models): ``outputs`` are those of :meth:`raw` with ``mirrored``, and
-        the two views are merged (:func:`applefit.detect.decode.decode_segment_mirrored`).
+        ``mirrored`` "mean" or "union" (segment models): ``outputs`` are those of :meth:`raw` with
+        ``mirrored``, and the two views are merged so
+        (:func:`applefit.detect.decode.decode_segment_mirrored`); "off": one view.
         """
         _check_thresholds(conf, iou)
         nc = len(self.info.names)
         _check_mirrored(mirrored, self.info.task)
-        if mirrored:
+        if mirrored != "off":
             half = len(outputs) // 2
             return decode_segment_mirrored(outputs[:half], outputs[half:], lb, nc=nc, conf=conf, iou=iou,
-                                           max_det=max_det, end2end=self.info.end2end, retina_masks=retina_masks)
+                                           max_det=max_det, end2end=self.info.end2end, retina_masks=retina_masks,
+                                           merge=mirrored)
         if self.info.task == "segment":
             return decode_segment(outputs, lb, nc=nc, conf=conf, iou=iou, max_det=max_det, end2end=self.info.end2end,
                                   retina_masks=retina_masks)
@@ -132,27 +134,34 @@ class YoloModel:
 
     def predict(self, image: np.ndarray, *, channels: str = "rgb", conf: float = 0.25, iou: float = 0.7,
                 max_det: int = 300, rect: bool | None = None, retina_masks: bool = False,
-                mirrored: bool = False) -> Detections:
+                mirrored: str = "off") -> Detections:
         """Detections in ``image`` (H, W, 3) uint8; ``channels`` is its order, "rgb" or "bgr".
 
         ``rect``: minimum-rectangle (True) or square (False) input for a dynamic-shape model;
         None = the model's ``letterbox`` mode ("auto" unless set otherwise). ``retina_masks``
         (segment models): masks resampled from the prototypes straight to the image's pixels,
         as ultralytics' option of that name (:func:`applefit.detect.decode.decode_masks`).
-        ``mirrored`` (segment models): the network also runs on the left-right mirror image and
-        the two views' detections are merged (test-time augmentation; twice the network's cost).
+        ``mirrored`` "mean" or "union" (segment models): the network also runs on the left-right
+        mirror image and the two views' detections are merged so (test-time augmentation; twice
+        the network's cost; :func:`~applefit.detect.decode.decode_segment_mirrored`).
         The defaults give ultralytics' ``predict`` results.
         """
         if channels not in CHANNEL_ORDERS:
             raise InputError(f"channels must be one of {CHANNEL_ORDERS}, got {channels!r}")
         _check_mirrored(mirrored, self.info.task)
-        outputs, lb = self.raw(image, channels=channels, rect=rect, mirrored=mirrored)
+        outputs, lb = self.raw(image, channels=channels, rect=rect, mirrored=mirrored != "off")
         return self.decode(outputs, lb, conf=conf, iou=iou, max_det=max_det, retina_masks=retina_masks,
                            mirrored=mirrored)
 
 
-def _check_mirrored(mirrored: bool, task: str) -> None:
-    if mirrored and task != "segment":
+#: ``mirrored`` of :meth:`YoloModel.predict`: one view, or two merged as :data:`MIRROR_MERGES` says.
+MIRROR_MODES = ("off", *MIRROR_MERGES)
+
+
+def _check_mirrored(mirrored: str, task: str) -> None:
+    if mirrored not in MIRROR_MODES:
+        raise InputError(f"mirrored must be one of {MIRROR_MODES}, got {mirrored!r}")
+    if mirrored != "off" and task != "segment":
         raise InputError(f"mirrored (left-right test-time augmentation) is for segment models, not {task!r} ones")
 
 

@@ -174,9 +174,9 @@ def test_the_pose_model_in_its_own_thread_gives_the_same_detections(pose_detecto
 
 def test_with_the_mirrored_view_an_image_and_its_mirror_give_mirrored_detections(
         detector: Detector, held_out_frames: list[Frame]) -> None:
-    assert detector.config.mirrored  # the default
+    assert detector.config.mirrored == "mean"  # the default
     single = Detector(detector.seg_model, keypoint_model=detector.keypoint_model, verify_model=detector.verify_model,
-                      config=dataclasses.replace(detector.config, mirrored=False))
+                      config=dataclasses.replace(detector.config, mirrored="off"))
     asymmetric = 0
     for f in held_out_frames[:3]:
         flipped = np.ascontiguousarray(f.rgb[:, ::-1])

@@ -194,13 +194,15 @@ def test_mirrored_views_that_agree_give_the_single_view_detections() -> None:
     lb = Letterbox.compute((48, 64), (IN, IN))
     views = seg_outputs()
     single = decode_segment(list(views.values()), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
-    both = decode_segment_mirrored(list(views.values()), mirror_of(views), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
-    assert len(both) == len(single) == 2
-    np.testing.assert_allclose(both.boxes, single.boxes, atol=1e-4)
-    np.testing.assert_allclose(both.scores, single.scores, atol=1e-6)
-    assert both.masks is not None
-    assert single.masks is not None
-    np.testing.assert_array_equal(both.masks, single.masks)
+    for merge in ("mean", "union"):
+        both = decode_segment_mirrored(list(views.values()), mirror_of(views), lb, nc=1, conf=0.25, iou=0.7,
+                                       max_det=300, merge=merge)
+        assert len(both) == len(single) == 2
+        np.testing.assert_allclose(both.boxes, single.boxes, atol=1e-4)
+        np.testing.assert_allclose(both.scores, single.scores, atol=1e-6)
+        assert both.masks is not None
+        assert single.masks is not None
+        np.testing.assert_array_equal(both.masks, single.masks)
 
 
 def test_mirrored_views_average_what_both_see_and_keep_what_one_sees() -> None:
@@ -213,10 +215,17 @@ def test_mirrored_views_average_what_both_see_and_keep_what_one_sees() -> None:
     # ... and draws detection 0's prototype region two cells (8 input px) further right.
     other["output1"][0, 0] = -1.0
     other["output1"][0, 0, 4:10, 5:11] = 1.0
-    det = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
+    det = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.25, iou=0.7, max_det=300,
+                                  merge="union")
     assert len(det) == 2
     np.testing.assert_allclose(det.scores, [0.8, 0.6], atol=1e-6)  # the mean; detection 3 on its own score
     np.testing.assert_allclose(det.boxes, [[16, 12, 32, 28], [43, 17, 53, 27]], atol=1e-4)
+    mean = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
+    np.testing.assert_allclose(mean.scores, [0.8, 0.3], atol=1e-6)  # detection 3: 0.6 in one view, 0 in the other
+    assert mean.masks is not None
+    np.testing.assert_array_equal(mean.masks, det.masks)
+    assert len(decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.35, iou=0.7,
+                                       max_det=300)) == 1
     assert det.masks is not None
     # The mean logit is +10 on the cells both views' regions cover (from input column 20 on) and 0 on
     # cell 4 (columns 16-20), which only one covers: upsampled bilinearly, it is positive from that
@@ -235,9 +244,11 @@ def test_mirrored_runs_the_network_twice_and_is_for_segment_models(tmp_path: Pat
     outputs, _ = model.raw(image, mirrored=True)
     assert len(outputs) == 4
     # A constant model "sees" detection 0 at x 16-32 in both views: mirrored back, the second is at 32-48.
-    det = model.predict(image, mirrored=True)
+    det = model.predict(image, mirrored="union")
     assert np.any(np.all(np.isclose(det.boxes, [32, 12, 48, 28], atol=1e-4), axis=1))
     pose = YoloModel(const_model(tmp_path / "pose.onnx", {"output0": np.zeros((1, 4 + 1 + 9, A))}, POSE_META),
                      task="pose")
     with pytest.raises(InputError, match="segment"):
-        pose.predict(image, mirrored=True)
+        pose.predict(image, mirrored="mean")
+    with pytest.raises(InputError, match="mirrored"):
+        model.predict(image, mirrored="max")
