@@ -156,6 +156,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=200, help="frames for 1. (default 200)")
     ap.add_argument("--retina-masks", choices=("on", "off"), default=None,
                     help="detect.retina_masks (default: its default)")
+    ap.add_argument("--mirrored", choices=("off", "mean", "union"), default=None,
+                    help="detect.mirrored (default: its default)")
     ap.add_argument("--colour", default=None, metavar="NAME",
                     help="degrade the frames' colour images: jpegQ (JPEG round trip at quality Q) or blurN (motion "
                          "blur over N px); applefit.synth.perturb")
@@ -165,6 +167,8 @@ def main() -> None:
     overrides: dict[str, Any] = {} if args.conf is None else {"conf": args.conf}
     if args.retina_masks is not None:
         overrides["retina_masks"] = args.retina_masks == "on"
+    if args.mirrored is not None:
+        overrides["mirrored"] = args.mirrored
     if args.pose is not None:
         pipe = Pipeline.from_config(seg_model=str(args.seg.resolve()), pose_model=str(args.pose.resolve()),
                                     verify=args.verify, **overrides)

@@ -68,13 +68,13 @@ class DetectConfig:
     # (ultralytics' retina_masks=True) instead of being made binary at the input size and scaled
     # up (ultralytics predict's default; false gives the same masks as it).
     retina_masks: bool = False
-    # Run the segmentation model on the image and on its left-right mirror image too and merge the
-    # two views (test-time augmentation, applefit.detect.decode.decode_segment_mirrored): a mask
-    # both views find is made from both views' logits. "mean": a detection's score is the two
-    # views' mean (one view not seeing it counts 0); "union": an apple one view alone finds is
-    # kept on its own score (more apples found, and more leaves); "off": one view, as ultralytics
-    # predict. Costs a second segmentation pass.
-    mirrored: str = "mean"
+    # Also run the segmentation model on the image's left-right mirror image and merge the two
+    # views (test-time augmentation, applefit.detect.decode.decode_segment_mirrored): a mask both
+    # views find is made from both views' logits. "union": an apple one view alone finds is kept
+    # on its own score (more apples found per frame, and more leaves, which the tracker then
+    # counts); "mean": a detection's score is the two views' mean (one view not seeing it counts
+    # 0); "off": one view, as ultralytics predict. Either merge costs a second segmentation pass.
+    mirrored: str = "off"
     # Channel order of the images given to Detector.detect(): RealSense publishes rgb8.
     channels: str = "rgb"
     # Score and NMS IoU thresholds (ultralytics predict defaults: 0.25, 0.7).

@@ -172,15 +172,17 @@ def test_the_pose_model_in_its_own_thread_gives_the_same_detections(pose_detecto
         np.testing.assert_array_equal(a.pose.boxes, b.pose.boxes)
 
 
+@pytest.mark.parametrize("merge", ["mean", "union"])
 def test_with_the_mirrored_view_an_image_and_its_mirror_give_mirrored_detections(
-        detector: Detector, held_out_frames: list[Frame]) -> None:
-    assert detector.config.mirrored == "mean"  # the default
-    single = Detector(detector.seg_model, keypoint_model=detector.keypoint_model, verify_model=detector.verify_model,
-                      config=dataclasses.replace(detector.config, mirrored="off"))
+        detector: Detector, held_out_frames: list[Frame], merge: str) -> None:
+    assert detector.config.mirrored == "off"  # the default
+    single = detector
+    both = Detector(detector.seg_model, keypoint_model=detector.keypoint_model, verify_model=detector.verify_model,
+                    config=dataclasses.replace(detector.config, mirrored=merge))
     asymmetric = 0
     for f in held_out_frames[:3]:
         flipped = np.ascontiguousarray(f.rgb[:, ::-1])
-        a, b = detector.detect(f.rgb), detector.detect(flipped)
+        a, b = both.detect(f.rgb), both.detect(flipped)
         assert len(a) == len(b) > 0
         np.testing.assert_allclose(a.scores, b.scores, atol=1e-4)
         w = f.rgb.shape[1]
@@ -192,3 +194,8 @@ def test_with_the_mirrored_view_an_image_and_its_mirror_give_mirrored_detections
         s, t = single.detect(f.rgb), single.detect(flipped)
         asymmetric += len(s) != len(t) or not np.allclose(s.scores, t.scores, atol=1e-4)
     assert asymmetric > 0  # one view alone is not symmetric: the test can tell the merge from one view
+
+
+def test_mirrored_must_name_a_merge() -> None:
+    with pytest.raises(ConfigError, match="mirrored"):
+        DetectConfig(mirrored="yes")
