@@ -286,10 +286,10 @@ def decode_segment(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, conf: f
                       classes=classes[keep], masks=masks[keep])
 
 
-#: How :func:`decode_segment_mirrored` merges the two views: the mean of their scores (a view that
-#: does not see an apple counts 0 there) or their union (an apple one view sees is kept on its score).
+#: Which detections :func:`decode_segment_mirrored` keeps: those whose two views' mean score passes
+#: ``conf`` (a view that does not see one counts 0 there), or those that either view alone finds.
 MIRROR_MERGES = ("mean", "union")
-#: With ``merge="mean"``, a view's score under this share of ``conf`` counts as 0 (it is not looked for).
+#: A view's score under this share of ``conf`` counts as 0 (the view is taken not to see the object).
 MEAN_FLOOR = 0.25
 
 
@@ -298,16 +298,18 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
                             merge: str = "mean", pair_iou: float = 0.5) -> Detections:
     """Detections merged from a segment model's outputs on the input and on its mirror image (left-right).
 
-    The mirrored view is flipped back, then each view is thresholded and NMS'd on its own.
-    Detections of the two views whose boxes overlap by at least ``pair_iou`` (same class, one
-    to one, best first) are one object: its box is the two views' mean, and its mask is made
-    from the mean of the two views' logits (the prototype cells fall on the outline differently
-    in each view, so either's grid error is halved where they differ). Its score is the mean
-    of the two views' (``merge="mean"``: an object one view does not see scores half its score
-    in the other, so a detection must be sure in both views, or very sure in one) or, with
-    ``merge="union"``, an object one view alone sees keeps its own score and logits (more of
-    the objects near the threshold are found, true and false alike). The merged detections
-    above ``conf`` go through NMS once more (``iou``) and masks are decoded as :func:`decode_segment`.
+    The mirrored view is flipped back, then each view is thresholded (at ``MEAN_FLOOR * conf``)
+    and NMS'd on its own. Detections of the two views whose boxes overlap by at least
+    ``pair_iou`` (same class, one to one, best first) are one object: its box is the two views'
+    mean, and its mask is made from the mean of the two views' logits (the prototype cells fall
+    on the outline differently in each view, so either's grid error is halved where they
+    differ). A detection one view alone finds keeps that view's box and logits. Every score is
+    the two views' mean, a view that does not see the object counting 0, so an object one view
+    alone finds scores half its score there. ``merge="mean"`` keeps the detections whose score
+    passes ``conf``; ``merge="union"`` those that either view alone scores above ``conf``, so
+    scores under ``conf`` come out too (a caller that treats those as less sure, as the
+    tracker does, then gets the union's recall and the mean's caution). The kept detections
+    go through NMS once more (``iou``) and masks are decoded as :func:`decode_segment`.
     """
     if merge not in MIRROR_MERGES:
         raise InputError(f"merge must be one of {MIRROR_MERGES}, got {merge!r}")
@@ -321,7 +323,7 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
     else:  # rows cx, cy, w, h, ... per anchor column
         pred_m[:, 0, :] = width - pred_m[:, 0, :]
     protos_m = protos_m[..., ::-1]
-    floor = conf * MEAN_FLOOR if merge == "mean" else conf
+    floor = conf * MEAN_FLOOR
     a = select(pred[0], nc=nc, conf=floor, iou=iou, max_det=max_det, end2end=end2end)
     b = select(pred_m[0], nc=nc, conf=floor, iou=iou, max_det=max_det, end2end=end2end)
     offset_a = (a[2][:, None] * MAX_WH).astype(np.float32)
@@ -339,12 +341,12 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
         np.concatenate([a[3][~paired], zeros_a[~paired]], axis=1),
         np.concatenate([zeros_b, b[3][alone_b]], axis=1),
     ]).astype(np.float32)
-    alone = 0.5 if merge == "mean" else 1.0
+    pa, pb = a[1][paired], b[1][partner[paired]]
     boxes = np.concatenate([(a[0][paired] + b[0][partner[paired]]) / 2, a[0][~paired], b[0][alone_b]])
-    scores = np.concatenate([(a[1][paired] + b[1][partner[paired]]) / 2, alone * a[1][~paired],
-                             alone * b[1][alone_b]])
+    scores = np.concatenate([(pa + pb) / 2, a[1][~paired] / 2, b[1][alone_b] / 2])
+    best = np.concatenate([np.maximum(pa, pb), a[1][~paired], b[1][alone_b]])
     classes = np.concatenate([a[2][paired], a[2][~paired], b[2][alone_b]])
-    sure = np.nonzero(scores > conf)[0]
+    sure = np.nonzero((scores if merge == "mean" else best) > conf)[0]
     keep = sure[nms(boxes[sure] + (classes[sure, None] * MAX_WH).astype(np.float32), scores[sure], iou)[:max_det]]
     stacked = np.concatenate([protos[0], protos_m[0]], axis=0)
     masks, nonempty = decode_masks(stacked, coeffs[keep], boxes[keep], lb, native=retina_masks)

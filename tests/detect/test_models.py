@@ -215,17 +215,20 @@ def test_mirrored_views_average_what_both_see_and_keep_what_one_sees() -> None:
     # ... and draws detection 0's prototype region two cells (8 input px) further right.
     other["output1"][0, 0] = -1.0
     other["output1"][0, 0, 4:10, 5:11] = 1.0
-    det = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.25, iou=0.7, max_det=300,
-                                  merge="union")
+    det = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
     assert len(det) == 2
-    np.testing.assert_allclose(det.scores, [0.8, 0.6], atol=1e-6)  # the mean; detection 3 on its own score
+    # The views' mean; detection 3, 0.6 in one view and unseen in the other, half its score.
+    np.testing.assert_allclose(det.scores, [0.8, 0.3], atol=1e-6)
     np.testing.assert_allclose(det.boxes, [[16, 12, 32, 28], [43, 17, 53, 27]], atol=1e-4)
-    mean = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.25, iou=0.7, max_det=300)
-    np.testing.assert_allclose(mean.scores, [0.8, 0.3], atol=1e-6)  # detection 3: 0.6 in one view, 0 in the other
-    assert mean.masks is not None
-    np.testing.assert_array_equal(mean.masks, det.masks)
-    assert len(decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.35, iou=0.7,
-                                       max_det=300)) == 1
+    # At conf 0.35 the mean drops detection 3; the union keeps it, as one view scores it above conf.
+    mean = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.35, iou=0.7, max_det=300)
+    union = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.35, iou=0.7, max_det=300,
+                                    merge="union")
+    assert len(mean) == 1
+    np.testing.assert_allclose(union.scores, [0.8, 0.3], atol=1e-6)
+    assert union.masks is not None
+    assert det.masks is not None
+    np.testing.assert_array_equal(union.masks, det.masks)
     assert det.masks is not None
     # The mean logit is +10 on the cells both views' regions cover (from input column 20 on) and 0 on
     # cell 4 (columns 16-20), which only one covers: upsampled bilinearly, it is positive from that
