@@ -70,10 +70,11 @@ class DetectConfig:
     retina_masks: bool = False
     # Also run the segmentation model on the image's left-right mirror image and merge the two
     # views (test-time augmentation, applefit.detect.decode.decode_segment_mirrored): a mask both
-    # views find is made from both views' logits. "union": an apple one view alone finds is kept
-    # on its own score (more apples found per frame, and more leaves, which the tracker then
-    # counts); "mean": a detection's score is the two views' mean (one view not seeing it counts
-    # 0); "off": one view, as ultralytics predict. Either merge costs a second segmentation pass.
+    # views find is made from both views' logits, and every score is the two views' mean (a view
+    # that does not see the apple counting 0). "mean" keeps the detections whose score passes
+    # conf; "union" also those one view alone scores above conf (more apples found per frame; the
+    # tracker takes such a detection, scored under conf, as one that only extends a track);
+    # "off": one view, as ultralytics predict. Either merge costs a second segmentation pass.
     mirrored: str = "off"
     # Channel order of the images given to Detector.detect(): RealSense publishes rgb8.
     channels: str = "rgb"
