@@ -156,7 +156,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=200, help="frames for 1. (default 200)")
     ap.add_argument("--retina-masks", choices=("on", "off"), default=None,
                     help="detect.retina_masks (default: its default)")
-    ap.add_argument("--mirrored", choices=("off", "mean", "union"), default=None,
+    ap.add_argument("--mirrored", choices=("off", "mean", "union", "masks"), default=None,
                     help="detect.mirrored (default: its default)")
     ap.add_argument("--colour", default=None, metavar="NAME",
                     help="degrade the frames' colour images: jpegQ (JPEG round trip at quality Q) or blurN (motion "

@@ -287,8 +287,9 @@ def decode_segment(outputs: list[np.ndarray], lb: Letterbox, *, nc: int, conf: f
 
 
 #: Which detections :func:`decode_segment_mirrored` keeps: those whose two views' mean score passes
-#: ``conf`` (a view that does not see one counts 0 there), or those that either view alone finds.
-MIRROR_MERGES = ("mean", "union")
+#: ``conf`` (a view that does not see one counts 0 there), those that either view alone finds, or
+#: those of the image alone (the mirror image only improves their masks).
+MIRROR_MERGES = ("mean", "union", "masks")
 #: A view's score under this share of ``conf`` counts as 0 (the view is taken not to see the object).
 MEAN_FLOOR = 0.25
 
@@ -310,6 +311,8 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
     scores under ``conf`` come out too (a caller that treats those as less sure, as the
     tracker does, then gets the union's recall and the mean's caution). The kept detections
     go through NMS once more (``iou``) and masks are decoded as :func:`decode_segment`.
+    ``merge="masks"`` keeps exactly the detections of the image alone, with their own boxes and
+    scores; only the masks of those the mirror image also finds are made from both views' logits.
     """
     if merge not in MIRROR_MERGES:
         raise InputError(f"merge must be one of {MIRROR_MERGES}, got {merge!r}")
@@ -346,8 +349,17 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
     scores = np.concatenate([(pa + pb) / 2, a[1][~paired] / 2, b[1][alone_b] / 2])
     best = np.concatenate([np.maximum(pa, pb), a[1][~paired], b[1][alone_b]])
     classes = np.concatenate([a[2][paired], a[2][~paired], b[2][alone_b]])
-    sure = np.nonzero((scores if merge == "mean" else best) > conf)[0]
-    keep = sure[nms(boxes[sure] + (classes[sure, None] * MAX_WH).astype(np.float32), scores[sure], iou)[:max_det]]
+    if merge == "masks":
+        # The image's own detections above conf: its NMS from the floor up keeps the same ones there
+        # (a lower-scoring candidate never suppresses a higher one). They are the first rows.
+        n = len(a[0])
+        boxes[:n] = np.concatenate([a[0][paired], a[0][~paired]])
+        scores[:n] = np.concatenate([a[1][paired], a[1][~paired]])
+        first = np.nonzero(scores[:n] > conf)[0]
+        keep = first[np.argsort(-scores[first], kind="stable")][:max_det]
+    else:
+        sure = np.nonzero((scores if merge == "mean" else best) > conf)[0]
+        keep = sure[nms(boxes[sure] + (classes[sure, None] * MAX_WH).astype(np.float32), scores[sure], iou)[:max_det]]
     stacked = np.concatenate([protos[0], protos_m[0]], axis=0)
     masks, nonempty = decode_masks(stacked, coeffs[keep], boxes[keep], lb, native=retina_masks)
     keep = keep[nonempty]

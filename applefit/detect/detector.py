@@ -74,7 +74,8 @@ class DetectConfig:
     # that does not see the apple counting 0). "mean" keeps the detections whose score passes
     # conf; "union" also those one view alone scores above conf (more apples found per frame; the
     # tracker takes such a detection, scored under conf, as one that only extends a track);
-    # "off": one view, as ultralytics predict. Either merge costs a second segmentation pass.
+    # "masks" keeps the image's own detections, boxes and scores and improves only their masks;
+    # "off": one view, as ultralytics predict. Each merge costs a second segmentation pass.
     mirrored: str = "off"
     # Channel order of the images given to Detector.detect(): RealSense publishes rgb8.
     channels: str = "rgb"

@@ -199,3 +199,17 @@ def test_with_the_mirrored_view_an_image_and_its_mirror_give_mirrored_detections
 def test_mirrored_must_name_a_merge() -> None:
     with pytest.raises(ConfigError, match="mirrored"):
         DetectConfig(mirrored="yes")
+
+
+def test_mirrored_masks_keeps_the_detections_of_the_image_alone(detector: Detector,
+                                                                  held_out_frames: list[Frame]) -> None:
+    both = Detector(detector.seg_model, keypoint_model=detector.keypoint_model, verify_model=detector.verify_model,
+                    config=dataclasses.replace(detector.config, mirrored="masks"))
+    changed = 0
+    for f in held_out_frames[:3]:
+        a, b = detector.detect(f.rgb), both.detect(f.rgb)
+        np.testing.assert_allclose(a.scores, b.scores, atol=1e-6)
+        np.testing.assert_allclose(a.boxes, b.boxes, atol=1e-4)
+        assert np.diag(mask_iou(a.masks, b.masks)).min() > 0.8
+        changed += int((a.masks != b.masks).sum())
+    assert changed > 0  # the mirror image's logits move the outlines

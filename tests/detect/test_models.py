@@ -229,6 +229,14 @@ def test_mirrored_views_average_what_both_see_and_keep_what_one_sees() -> None:
     assert union.masks is not None
     assert det.masks is not None
     np.testing.assert_array_equal(union.masks, det.masks)
+    # "masks": the image's own detections, boxes and scores; only the masks come from both views.
+    own = decode_segment_mirrored(list(views.values()), mirror_of(other), lb, nc=1, conf=0.35, iou=0.7, max_det=300,
+                                  merge="masks")
+    single = decode_segment(list(views.values()), lb, nc=1, conf=0.35, iou=0.7, max_det=300)
+    np.testing.assert_allclose(own.scores, single.scores, atol=1e-6)
+    np.testing.assert_allclose(own.boxes, single.boxes, atol=1e-4)
+    assert own.masks is not None
+    np.testing.assert_array_equal(own.masks, det.masks)
     assert det.masks is not None
     # The mean logit is +10 on the cells both views' regions cover (from input column 20 on) and 0 on
     # cell 4 (columns 16-20), which only one covers: upsampled bilinearly, it is positive from that
