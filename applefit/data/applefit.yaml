@@ -78,7 +78,7 @@ detect:
   imgsz: 0                     # input size of dynamic-shape exports (0 = from the model); fixed exports ignore it
   letterbox: auto              # dynamic exports: auto = smallest stride-aligned rectangle (ultralytics predict), or square
   retina_masks: false          # masks resampled from the prototypes straight to image pixels (ultralytics retina_masks)
-  mirrored: off                # also the mirror image: union = either view's detections, mean = the views' mean, masks
+  mirrored: off                # segmentation on the mirror image too: union | mean | masks (docs/performance.md)
   channels: rgb                # channel order of the images: rgb (RealSense rgb8) or bgr (OpenCV)
   conf: 0.25                   # segmentation score threshold (ultralytics predict default)
   iou: 0.7                     # NMS IoU threshold (ultralytics default)
