@@ -25,6 +25,7 @@ from scipy.stats import mannwhitneyu
 
 from applefit.detect import BUNDLED_KEYPOINTS, BUNDLED_SEG, Detections, mask_boxes
 from applefit.detect.decode import greedy_match
+from applefit.detect.model import MIRROR_MODES
 from applefit.pipeline import Pipeline, RGBDFrame
 from applefit.synth import Frame, render_frame
 from applefit.synth.perturb import check_colour_degradation, degrade_colour
@@ -156,7 +157,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=200, help="frames for 1. (default 200)")
     ap.add_argument("--retina-masks", choices=("on", "off"), default=None,
                     help="detect.retina_masks (default: its default)")
-    ap.add_argument("--mirrored", choices=("off", "mean", "union", "masks"), default=None,
+    ap.add_argument("--mirrored", choices=MIRROR_MODES, default=None,
                     help="detect.mirrored (default: its default)")
     ap.add_argument("--colour", default=None, metavar="NAME",
                     help="degrade the frames' colour images: jpegQ (JPEG round trip at quality Q) or blurN (motion "

@@ -70,7 +70,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-verify", action="store_true", help="time the chain without the apple verifier")
     parser.add_argument("--mirrored", choices=MIRROR_MODES, default=DetectConfig().mirrored,
                         help="detect.mirrored of the timed chain: the segmentation model also on the mirror image "
-                             f"(mean, union) or on the image alone (off); default {DetectConfig().mirrored}")
+                             f"(mean, union, masks) or on the image alone (off); default {DetectConfig().mirrored}; "
+                             "the other one of off and mean is timed too")
     parser.add_argument("--imgsz", type=int, action="append", default=None,
                         help="input size(s) for dynamic-shape models (default 640 and 320)")
     parser.add_argument("--frames", type=int, default=4, help="synthetic frames to cycle through (default 4)")
@@ -219,10 +220,10 @@ def run(args: argparse.Namespace) -> int:
     det_ms = _median_ms(lambda: detector.detect(next(detect_frames).rgb), args.repeat)
     print(f"  {det_ms:.1f} ms with the keypoint model{' and the verifier' if verify else ''} "
           f"(detect.mirrored: {args.mirrored}; target <= 150 ms)")
-    other = dataclasses.replace(cfg, mirrored="off" if cfg.mirrored != "off" else "mean")
-    other_ms = _median_ms(lambda: Detector(seg, keypoint_model=keypoints, verify_model=verify, config=other)
-                          .detect(next(detect_frames).rgb), args.repeat)
-    print(f"  {other_ms:.1f} ms with detect.mirrored: {other.mirrored}")
+    other = Detector(seg, keypoint_model=keypoints, verify_model=verify,
+                     config=dataclasses.replace(cfg, mirrored="off" if cfg.mirrored != "off" else "mean"))
+    other_ms = _median_ms(lambda: other.detect(next(detect_frames).rgb), args.repeat)
+    print(f"  {other_ms:.1f} ms with detect.mirrored: {other.config.mirrored}")
     out["pipeline_other_mirrored_detect_ms"] = other_ms
     pose_ms = _median_ms(lambda: pose_detector.detect(next(detect_frames).rgb), args.repeat)
     print(f"  {pose_ms:.1f} ms with the pose model instead (detect.keypoints: pose), in its own thread")

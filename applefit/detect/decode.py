@@ -335,14 +335,14 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
     paired = partner >= 0
     alone_b = np.ones(len(b[0]), dtype=bool)
     alone_b[partner[paired]] = False
+    # Rows: the pairs, then the image's view alone, then the mirror image's alone. Coefficients over
+    # the two views' prototypes stacked, (own, mirrored) halves.
+    rows_a = np.concatenate([np.flatnonzero(paired), np.flatnonzero(~paired)])
     c = a[3].shape[1]
-    zeros_a, zeros_b = np.zeros((len(a[0]), c), np.float32), np.zeros((int(alone_b.sum()), c), np.float32)
-    both_a, both_b = a[3][paired] / 2, b[3][partner[paired]] / 2
-    # Coefficients over the two views' prototypes stacked: (own, mirrored) halves.
     coeffs = np.concatenate([
-        np.concatenate([both_a, both_b], axis=1),
-        np.concatenate([a[3][~paired], zeros_a[~paired]], axis=1),
-        np.concatenate([zeros_b, b[3][alone_b]], axis=1),
+        np.concatenate([a[3][paired] / 2, b[3][partner[paired]] / 2], axis=1),
+        np.concatenate([a[3][~paired], np.zeros((int((~paired).sum()), c), np.float32)], axis=1),
+        np.concatenate([np.zeros((int(alone_b.sum()), c), np.float32), b[3][alone_b]], axis=1),
     ]).astype(np.float32)
     pa, pb = a[1][paired], b[1][partner[paired]]
     boxes = np.concatenate([(a[0][paired] + b[0][partner[paired]]) / 2, a[0][~paired], b[0][alone_b]])
@@ -352,9 +352,8 @@ def decode_segment_mirrored(outputs: list[np.ndarray], mirrored: list[np.ndarray
     if merge == "masks":
         # The image's own detections above conf: its NMS from the floor up keeps the same ones there
         # (a lower-scoring candidate never suppresses a higher one). They are the first rows.
-        n = len(a[0])
-        boxes[:n] = np.concatenate([a[0][paired], a[0][~paired]])
-        scores[:n] = np.concatenate([a[1][paired], a[1][~paired]])
+        n = len(rows_a)
+        boxes[:n], scores[:n] = a[0][rows_a], a[1][rows_a]
         first = np.nonzero(scores[:n] > conf)[0]
         keep = first[np.argsort(-scores[first], kind="stable")][:max_det]
     else:

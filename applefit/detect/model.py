@@ -113,8 +113,8 @@ class YoloModel:
                max_det: int = 300, retina_masks: bool = False, mirrored: str = "off") -> Detections:
         """Post-process raw outputs (see :mod:`applefit.detect.decode`; ``retina_masks``: segment models).
 
-        ``mirrored`` "mean" or "union" (segment models): ``outputs`` are those of :meth:`raw` with
-        ``mirrored``, and the two views are merged so
+        ``mirrored`` one of :data:`~applefit.detect.decode.MIRROR_MERGES` (segment models): ``outputs``
+        are those of :meth:`raw` with ``mirrored``, and the two views are merged so
         (:func:`applefit.detect.decode.decode_segment_mirrored`); "off": one view.
         """
         _check_thresholds(conf, iou)
@@ -141,9 +141,10 @@ class YoloModel:
         None = the model's ``letterbox`` mode ("auto" unless set otherwise). ``retina_masks``
         (segment models): masks resampled from the prototypes straight to the image's pixels,
         as ultralytics' option of that name (:func:`applefit.detect.decode.decode_masks`).
-        ``mirrored`` "mean" or "union" (segment models): the network also runs on the left-right
-        mirror image and the two views' detections are merged so (test-time augmentation; twice
-        the network's cost; :func:`~applefit.detect.decode.decode_segment_mirrored`).
+        ``mirrored`` one of :data:`~applefit.detect.decode.MIRROR_MERGES` (segment models): the
+        network also runs on the left-right mirror image and the two views' detections are merged
+        so (test-time augmentation; twice the network's cost;
+        :func:`~applefit.detect.decode.decode_segment_mirrored`).
         The defaults give ultralytics' ``predict`` results.
         """
         if channels not in CHANNEL_ORDERS:
