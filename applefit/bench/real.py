@@ -192,16 +192,21 @@ def measure_hand(frames: Sequence[AkFruitFrame], cfg: GeometryConfig) -> SourceR
     result = SourceResult("hand")
     wide = sphere_config(cfg, frames)
     for index, frame in enumerate(frames):
+        masks = frame.masks()
         t0 = time.perf_counter()
-        est = estimate_apples(frame.depth_mm, frame.intrinsics, frame.masks(), keypoints=None, depth_scale=0.001,
+        est = estimate_apples(frame.depth_mm, frame.intrinsics, masks, keypoints=None, depth_scale=0.001,
                               rgb=frame.rgb, config=cfg)
         result.time_s += time.perf_counter() - t0
-        est_wide = est if wide is cfg else estimate_apples(frame.depth_mm, frame.intrinsics, frame.masks(),
-                                                           keypoints=None, depth_scale=0.001, rgb=frame.rgb,
-                                                           config=wide)
         views = _views(index, frame)
-        for view, e, w in zip(views, est, est_wide, strict=True):
-            view.est, view.iou, view.score = (w if view.obj.is_sphere else e), 1.0, 1.0
+        spheres = [i for i, view in enumerate(views) if view.obj.is_sphere]
+        if wide is not cfg and spheres:
+            # Each estimate depends on its own mask only, so the spheres alone are measured again.
+            wide_est = estimate_apples(frame.depth_mm, frame.intrinsics, masks[spheres], keypoints=None,
+                                       depth_scale=0.001, rgb=frame.rgb, config=wide)
+            for i, e in zip(spheres, wide_est, strict=True):
+                est[i] = e
+        for view, e in zip(views, est, strict=True):
+            view.est, view.iou, view.score = e, 1.0, 1.0
         result.views.extend(views)
         result.detections += len(est)
     return result

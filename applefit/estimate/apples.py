@@ -179,7 +179,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     sphere: SphereFit | None = None
     if len(pts) >= cfg.min_points:
         fit_pts = pts
-        rng = np.random.default_rng(cfg.seed + index)
+        # Seeded by the configuration alone, so an apple's fit does not depend on the other masks or their order.
+        rng = np.random.default_rng(cfg.seed)
         if len(pts) > cfg.max_refine_points:
             fit_pts = pts[rng.choice(len(pts), cfg.max_refine_points, replace=False)]
         threshold = max(cfg.inlier_min_m, cfg.inlier_sigma * noise.sigma_z_m(z_med))

@@ -166,6 +166,21 @@ def test_several_masks_keep_their_order_and_count():
     assert estimate_apples(depth, K, np.zeros((0, 480, 640), bool)) == []
 
 
+def test_an_apples_estimate_does_not_depend_on_the_other_masks_or_their_order():
+    d1, m1 = scene([-0.1, 0, 0.6], 0.035, noise=1.0, seed=3)
+    d2, m2 = scene([0.1, 0, 0.9], 0.045, noise=1.0, seed=4)
+    depth = np.where(m1, d1, d2)
+    forward = estimate_apples(depth, K, np.stack([m1, m2]))
+    backward = estimate_apples(depth, K, np.stack([m2, m1]))
+    (alone,) = estimate_apples(depth, K, m2[None])
+    for a, b in ((forward[0], backward[1]), (forward[1], backward[0]), (forward[1], alone)):
+        assert a.sphere_status == b.sphere_status == "ok"
+        # Noisy depth makes every RANSAC sample count: the same apple must draw the same samples.
+        assert a.sphere_radius == b.sphere_radius
+        assert a.radius == b.radius
+        assert np.array_equal(a.sphere_center, b.sphere_center)
+
+
 def test_float_depth_in_metres_with_nan_and_inf():
     z = sphere_depth(K, np.array([0, 0, 0.7]), 0.04)
     mask = np.isfinite(z)
