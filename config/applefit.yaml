@@ -75,7 +75,7 @@ detect:
   keypoints: auto              # crop (keypoint model on each apple's crop), pose (pose model), or auto:
                                # pose when pose_model names a model of one's own, else crop
   parallel_models: true        # pose model in a second thread while segmentation runs (false: one after the other)
-  imgsz: 0                     # input size of dynamic-shape exports (0 = from the model); fixed exports ignore it
+  imgsz: 0                     # input size of dynamic-shape exports (0 = from the model: 576 for the bundled one); fixed exports ignore it
   letterbox: auto              # dynamic exports: auto = smallest stride-aligned rectangle (ultralytics predict), or square
   retina_masks: false          # masks resampled from the prototypes straight to image pixels (ultralytics retina_masks)
   mirrored: off                # segmentation on the mirror image too: union | mean | masks (docs/performance.md)
@@ -91,7 +91,7 @@ detect:
   mask_edge_sigma_px: 3.0      # outline error of model masks, px (replaces geometry.mask_edge_sigma_px for them)
   keypoint_sigma_r: 0.07       # keypoint error of the models, share of the apple's image radius (replaces geometry.keypoint_sigma_r)
   tiles: auto                  # large images: auto = also run on overlapping windows when the image side is over
-                               # tile_max_scale x the model input (at 416 px never 640x480, 848x480), off, COLSxROWS
+                               # tile_max_scale x the model input (at 576 px never 640x480, 848x480, 1280x720), off, COLSxROWS
   tile_max_scale: 2.5          # auto: each window shrunk at most this many times to the model input
   tile_overlap: 0.2            # share of a window that neighbouring windows share
   verify: auto                 # apple verifier on each mask's crop, drops leaves and background: auto = on with the

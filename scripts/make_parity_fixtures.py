@@ -3,9 +3,9 @@
 
 Needs the train extra (torch + ultralytics, .venv-train). Two sets, each written only when asked:
 
-    # fixed-size set: the bundled models' .pt weights, square letterbox (parity.npz, parity.json)
+    # fixed-size set: the bundled models, square letterbox (parity.npz, parity.json)
     .venv-train/bin/python scripts/make_parity_fixtures.py --fixed \
-        --seg applefit/training/checkpoints/apple_seg.pt --pose applefit/training/checkpoints/apple_pose.pt
+        --seg applefit/models/apple_seg.onnx --pose applefit/models/apple_pose.onnx
     # dynamic set: a YOLO11n-seg model trained briefly here and exported with dynamic=True
     .venv-train/bin/python scripts/make_parity_fixtures.py --dynamic --train-dynamic 5 --dyn-conf 0.05 \
         --dynamic-pose applefit/training/checkpoints/apple_pose.pt
@@ -13,11 +13,12 @@ Needs the train extra (torch + ultralytics, .venv-train). Two sets, each written
 **Fixed set.** Renders synthetic frames (seeds 300000+, never used for training), stores each as a
 JPEG (quality 92, to keep the fixtures small; the JPEG-decoded pixels are the reference input),
 runs ``YOLO.predict`` on the decoded BGR image at each model's export size with the predict
-defaults conf=0.25, iou=0.7 and ``rect=False`` (square letterbox, as the fixed-size export), and
-saves boxes, scores, keypoints and masks (resized to the image with ultralytics' own
-``scale_masks``, > 0.5, then ``np.packbits``) in parity.npz. The committed parity.npz was made
-with the original .pt weights (lost since; applefit/training/checkpoints holds weights recovered
-from the ONNX files, which reproduce them to box IoU >= 0.996, see MODEL_CARD.md).
+defaults conf=0.25, iou=0.7 and ``rect=False`` (a square letterbox: the input of a fixed-size
+export, and of the bundled dynamic segmentation export with ``letterbox="square"``), and saves
+boxes, scores, keypoints and masks (resized to the image with ultralytics' own ``scale_masks``,
+> 0.5, then ``np.packbits``) in parity.npz. The committed parity.npz was made from the bundled
+ONNX files themselves (24 Dec 2026, when the segmentation model became a 576 px dynamic export of
+applefit/training/checkpoints/apple_seg.pt; before, from the original .pt weights, since lost).
 
 **Dynamic set.** ``--train-dynamic MINUTES`` trains ``yolo11n-seg.yaml`` from scratch (no
 pretrained weights) for that wall time at 320 px on a small rendered dataset (400 + 40 frames,
@@ -398,7 +399,7 @@ def main() -> int:
     ap.add_argument("--pose", type=Path, default=CKPT / "apple_pose.pt")
     ap.add_argument("--n", type=int, default=20, help="640x480 frames (default %(default)s)")
     ap.add_argument("--n-hd", type=int, default=2, help="extra 1280x720 frames (default %(default)s)")
-    ap.add_argument("--seg-imgsz", type=int, default=416, help="size of the bundled segmentation export")
+    ap.add_argument("--seg-imgsz", type=int, default=576, help="size of the bundled segmentation export")
     ap.add_argument("--pose-imgsz", type=int, default=320, help="size of the bundled pose export")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()

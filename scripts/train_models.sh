@@ -11,7 +11,8 @@
 #   4. sets D and E: more scenes for the pose model
 #   5. segmentation fine-tuned again at 480 px on A + B + C
 #   6. pose fine-tuned at 416 px on C + D + E (current keypoint-visibility labels), exported at 320 px
-#   7. segmentation fine-tuned a third time at 416 px (the export size) on A-E, exported at 416 px (speed)
+#   7. segmentation fine-tuned a third time at 416 px on A-E, exported dynamic at 576 px (24 Dec 2026; 416 px
+#      before: MODEL_CARD.md, "Input size")
 #   8. held-out evaluation on set T (ultralytics val + applefit's COCO-style AP and recall, ONNX)
 #   9. the top-down keypoint model on apple crops (applefit train keypoint-data / keypoints; the next run resumes
 #      from applefit/training/checkpoints/apple_keypoints.pt with --resume)
@@ -99,10 +100,10 @@ nice -n 5 "$PY" -m applefit train fit --task pose --data datasets/pose_new.yaml 
     --model runs/train/apple_pose/weights/best.pt --name apple_pose_ft --lr0 0.001 --warmup-epochs 0
 nice -n 5 "$PY" -m applefit train fit --task segment --data datasets/seg_abcde.yaml --imgsz 416 --hours "$FT3_HOURS" \
     --model runs/train/apple_seg_ft2/weights/best.pt --name apple_seg_ft3 --lr0 0.0007 --warmup-epochs 0
-"$PY" -m applefit train export runs/train/apple_seg_ft3/weights/best.pt --imgsz 416 --to applefit/models/apple_seg.onnx
+"$PY" -m applefit train export runs/train/apple_seg_ft3/weights/best.pt --imgsz 576 --dynamic --to applefit/models/apple_seg.onnx
 "$PY" -m applefit train export runs/train/apple_pose_ft/weights/best.pt --imgsz 320 --to applefit/models/apple_pose.onnx
 "$PY" -m applefit train eval --root "$T" --seg runs/train/apple_seg_ft3/weights/best.pt \
-    --pose runs/train/apple_pose_ft/weights/best.pt --seg-imgsz 416 --pose-imgsz 320
+    --pose runs/train/apple_pose_ft/weights/best.pt --seg-imgsz 576 --pose-imgsz 320
 # 9. the top-down keypoint model (plain torch, no ultralytics): crops of 8,000 + 300 frames, 24 epochs from scratch,
 #    then 36 more on both crop sets from that checkpoint; the shipped applefit/models/apple_keypoints.onnx is the
 #    second run's, its state dict applefit/training/checkpoints/apple_keypoints.pt (the next run's --resume).

@@ -3,7 +3,9 @@
 Times, in ms per 640x480 frame (median over ``--repeat`` runs after a warm-up):
 
 * each model's network alone (``session.run``) for every model file given (the bundled
-  320 px models by default; pass e.g. ``--seg runs/export/apple_seg_640.onnx`` for 640 px);
+  models by default; a dynamic-shape export at its own size, or at each ``--imgsz``), with the
+  input the frame really gets (a dynamic export's rectangle: 576x448 for the bundled segmentation
+  model on 640x480);
 * preprocessing (letterbox + tensor) and post-processing alone (NMS, masks, keypoints,
   matching), on typical frames and on a frame with >= 20 apples in view;
 * the keypoint model and the apple verifier on one frame's apples (crops, then one batched
@@ -73,7 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(mean, union, masks) or on the image alone (off); default {DetectConfig().mirrored}; "
                              "the other one of off and mean is timed too")
     parser.add_argument("--imgsz", type=int, action="append", default=None,
-                        help="input size(s) for dynamic-shape models (default 640 and 320)")
+                        help="input size(s) for dynamic-shape models (default: each model's own, from its metadata)")
     parser.add_argument("--frames", type=int, default=4, help="synthetic frames to cycle through (default 4)")
     parser.add_argument("--repeat", type=int, default=20, help="timed runs per measurement (default 20)")
     parser.add_argument("--threads", type=int, default=0, help="onnxruntime intra-op threads (0 = all cores)")
@@ -157,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result, indent=1))
         return 0
-    sizes = args.imgsz or [640, 320]
+    sizes = args.imgsz  # None: each dynamic model at its own size
     frames = _frames(max(1, args.frames))
     out: dict[str, Any] = {"cpu": platform.processor() or platform.machine(), "threads": args.threads,
                            "repeat": args.repeat, "models": [], "postprocess": {}, "pipeline": {}}
@@ -168,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     for task, paths in (("segment", seg_paths), ("pose", pose_paths)):
         for path in paths:
             probe = YoloModel(path, task=task, threads=args.threads)
-            for size in (sizes if probe.info.dynamic else [None]):
+            for size in (sizes if probe.info.dynamic and sizes else [None]):
                 m = probe if size is None else YoloModel(path, task=task, imgsz=size, threads=args.threads)
                 rgb = frames[0].rgb
                 lb = m.letterbox(rgb.shape[:2])
@@ -179,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
                 pre = _median_ms(partial(to_input_tensor, rgb, lb), args.repeat)
                 raw, _ = m.raw(rgb)
                 dec = _median_ms(partial(m.decode, raw, lb), args.repeat)
-                ih, iw = m.info.imgsz
+                ih, iw = lb.input_shape
                 print(f"{str(path)[-42:]:42s} {task:8s} {iw:4d}x{ih:<4d} {net:11.1f} {pre:11.2f} {dec:10.2f}")
                 out["models"].append({"path": str(path), "task": task, "input": [ih, iw], "network_ms": net,
                                       "preprocess_ms": pre, "decode_ms": dec})

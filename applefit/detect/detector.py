@@ -96,8 +96,8 @@ class DetectConfig:
     threads: int = 0
     # 1-sigma error of a model mask's outline in image pixels; replaces geometry.mask_edge_sigma_px
     # (0.5, right for exact masks) for masks from the segmentation model, whose prototypes have a
-    # stride of 4 model pixels (about 6 image pixels at 416 px input on 640x480): 3 px is half a
-    # prototype cell, not a value fitted to data.
+    # stride of 4 model pixels (about 6 image pixels at 416 px input on 640x480, 4.4 at the bundled
+    # model's 576): 3 px is half a 416 px model's prototype cell, not a value fitted to data.
     mask_edge_sigma_px: float = 3.0
     # 1-sigma image error of the keypoints as a share of the apple's image radius; replaces
     # geometry.keypoint_sigma_r (0, exact keypoints). The default is the bundled keypoint model's

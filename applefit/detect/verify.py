@@ -1,6 +1,6 @@
 """The apple verifier: a second look at each detected mask, on its full-resolution crop.
 
-The segmentation model sees the whole frame at 416 px and scores a few bright leaves and
+The segmentation model sees the whole frame (at 576 px) and scores a few bright leaves and
 patches of background as apples; static, they then track cleanly and are counted. The
 verifier sees one detection at a time, cut as the keypoint model cuts it (a square of
 ``margin`` times the mask box's longer side, resized to ``crop_px``, the mask as a fourth

@@ -37,8 +37,9 @@ from applefit.errors import InputError
 #: The perturbations ``applefit bench accuracy --masks perturbed`` runs by default.
 PERTURBATIONS: tuple[str, ...] = ("dilate1", "dilate2", "dilate3", "erode1", "erode2", "erode3", "jitter", "proto")
 
-#: Image pixels per prototype cell of the bundled 416 px segmentation model on a 640x480 image:
-#: the 640 px side is letterboxed to 416 px, and the prototypes have a quarter of the input's resolution (104).
+#: Image pixels per prototype cell of a 416 px segmentation model on a 640x480 image (the bundled
+#: model's input until 24 Dec 2026; kept so that the perturbation means what it meant): the 640 px
+#: side is letterboxed to 416 px, and the prototypes have a quarter of the input's resolution (104).
 PROTO_STRIDE_PX = 640.0 / 104.0
 
 _KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))

@@ -109,10 +109,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--json", type=Path, default=Path("runs/eval.json"))
     v.set_defaults(_train_step=_run_eval)
 
-    e = sub.add_parser("export", help="export a trained .pt to ONNX (fixed input size, opset 17)")
+    e = sub.add_parser("export", help="export a trained .pt to ONNX (opset 17; fixed input size unless --dynamic)")
     e.add_argument("weights", type=Path)
     e.add_argument("--imgsz", type=int, default=320)
     e.add_argument("--to", type=Path, required=True)
+    e.add_argument("--dynamic", action="store_true",
+                   help="symbolic input height and width (each image letterboxed to its smallest rectangle at --imgsz)")
     e.set_defaults(_train_step=_run_export)
 
     keypoint_training.add_arguments(sub)
@@ -249,11 +251,16 @@ def _ultralytics() -> Any:
     return ultralytics
 
 
-def export_onnx(weights: Path, *, imgsz: int, to: Path | None = None) -> Path:
-    """Export ``weights`` (.pt) to ONNX with a fixed input size and opset 17; optionally copy it to ``to``."""
+def export_onnx(weights: Path, *, imgsz: int, to: Path | None = None, dynamic: bool = False) -> Path:
+    """Export ``weights`` (.pt) to ONNX, opset 17; optionally copy it to ``to``.
+
+    ``dynamic``: symbolic input height and width (applefit then letterboxes each image to the
+    smallest stride-aligned rectangle at ``imgsz``, the size kept in the metadata); else a fixed
+    ``imgsz`` x ``imgsz`` input.
+    """
     ul = _ultralytics()
     model = ul.YOLO(str(weights))
-    onnx_path = Path(model.export(format="onnx", imgsz=imgsz, opset=17, simplify=True, dynamic=False, device="cpu"))
+    onnx_path = Path(model.export(format="onnx", imgsz=imgsz, opset=17, simplify=True, dynamic=dynamic, device="cpu"))
     if to is not None:
         to = Path(to)
         to.parent.mkdir(parents=True, exist_ok=True)
@@ -337,5 +344,5 @@ def _run_eval(args: argparse.Namespace) -> int:
 
 
 def _run_export(args: argparse.Namespace) -> int:
-    print(export_onnx(args.weights, imgsz=args.imgsz, to=args.to))
+    print(export_onnx(args.weights, imgsz=args.imgsz, to=args.to, dynamic=args.dynamic))
     return 0

@@ -221,7 +221,7 @@ def test_the_big_sphere_is_measured_not_held_at_the_apples_radius_prior(frames: 
 
 @pytest.mark.skipif(not BUNDLED_MODELS, reason="bundled models absent")
 def test_tiles_let_the_bundled_models_find_the_labelled_apples(frames: list[akfruit.AkFruitFrame]) -> None:
-    # 1920x1080 frames with apples 30-90 px across: letterboxed whole to the 416 px model they shrink 4.6
+    # 1920x1080 frames with apples 30-90 px across: letterboxed whole to the 576 px model they shrink 3.3
     # times. The bound is issue 12's target (recall 0.80 at mask IoU 0.5), not a measured value.
     from applefit.detect import Detector
     from applefit.pipeline import match_truth
@@ -231,7 +231,8 @@ def test_tiles_let_the_bundled_models_find_the_labelled_apples(frames: list[akfr
         detector = Detector.from_config(threads=1, tiles=tiles)
         hits = 0
         for frame in frames:
-            assert len(detector.windows(WIDTH, HEIGHT)) == (7 if tiles == "auto" else 1)
+            # auto at the bundled 576 px model: the whole image and 2x1 windows (3x2 at 416 px)
+            assert len(detector.windows(WIDTH, HEIGHT)) == (3 if tiles == "auto" else 1)
             pairs = match_truth(frame.masks(), detector.detect(frame.rgb).masks, min_iou=0.5)
             hits += sum(pairs[i] is not None for i, o in enumerate(frame.objects) if not o.is_sphere)
         found[tiles] = hits / (len(frames) * APPLES_PER_FRAME)

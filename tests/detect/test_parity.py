@@ -1,8 +1,10 @@
 """Parity of applefit's ONNX Runtime decoding with ultralytics' own predictions (no torch needed).
 
-The reference predictions were made by ``YOLO.predict`` with the .pt weights of the bundled
+The reference predictions (parity.*) were made by ``YOLO(onnx).predict`` with the bundled ONNX
 models (scripts/make_parity_fixtures.py, train extra) on synthetic frames stored as JPEG in
-tests/fixtures/detect/. Here the bundled ONNX models run on the same decoded pixels.
+tests/fixtures/detect/, with ``rect=False``: a square input (the bundled segmentation model is a
+dynamic-shape export, run here with ``letterbox="square"`` at its 576 px; the pose model a fixed
+320 px one). Here the bundled ONNX models run on the same decoded pixels.
 
 The dynamic set (parity_dynamic.*) holds ``YOLO(onnx).predict`` with its defaults (``rect=True``:
 the smallest stride-aligned rectangle) on a YOLO11n-seg export with ``dynamic=True``, on images
@@ -128,7 +130,7 @@ def _assert_segment_parity(box_ious: list[float], mask_ious: list[float], n_ref:
 @needs_fixed
 def test_segmentation_parity(reference) -> None:
     meta, frames = reference
-    model = YoloModel(BUNDLED_SEG, task="segment")
+    model = YoloModel(BUNDLED_SEG, task="segment", imgsz=meta["seg_imgsz"], letterbox="square")  # rect=False there
     n_ref = n_ours = 0
     box_ious: list[float] = []
     mask_ious: list[float] = []
@@ -220,7 +222,9 @@ def test_retina_masks_parity_with_ultralytics(set_name: str) -> None:
     meta = json.loads((FIX / "parity_retina.json").read_text())["sets"][set_name]
     data = dict(np.load(FIX / "parity_retina.npz"))
     model_path = BUNDLED_SEG if set_name == "fixed" else FIX / meta["model"]
-    model = YoloModel(model_path, task="segment", imgsz=meta["predict"].get("imgsz", 640))  # ultralytics: 640
+    letterbox = "auto" if meta["predict"].get("rect", True) else "square"  # ultralytics' rect=True: the rectangle
+    model = YoloModel(model_path, task="segment", imgsz=meta["predict"].get("imgsz", 640),  # ultralytics: 640
+                      letterbox=letterbox)
     off = m_off = n_ref = n_ours = 0
     box_ious: list[float] = []
     mask_ious: list[float] = []

@@ -119,7 +119,7 @@ def test_tiles_find_far_apples_in_a_large_image_once_each(large_frames: list[Fra
     hits = {"tiled": 0, "whole": 0}
     total = 0
     for frame in large_frames:
-        assert len(tiled.windows(frame.rgb.shape[1], frame.rgb.shape[0])) == 7  # whole image + 3x2
+        assert len(tiled.windows(frame.rgb.shape[1], frame.rgb.shape[0])) == 3  # whole image + 2x1 at 576 px
         wanted = _wanted(frame)
         total += len(wanted)
         for name, detector in (("tiled", tiled), ("whole", whole)):
