@@ -4,7 +4,7 @@ Both sides get the same 640x480 synthetic frames (RGB + aligned depth), interlea
 frame so that the machine's state affects both alike, and the same ONNX files:
 
 * **ultralytics + thesis** (what a user of the thesis's code runs): ``YOLO(onnx).predict``
-  for the segmentation and the pose model (their defaults, the export's input size), then
+  for the segmentation and the pose model (their defaults at the export's input size), then
   the thesis's per-apple step (ch. 5 and 7.3): each mask polygon rasterised at full
   resolution, OpenCV's minimum enclosing circle, median mask depth,
   ``rad = rad_px * Z / fx``, keypoints assigned to masks by box IoU, ``theta = atan2(dx, dy)``
@@ -42,6 +42,7 @@ from applefit.detect import (
     BUNDLED_SEG,
     BUNDLED_VERIFY,
     DetectConfig,
+    YoloModel,
     box_iou,
 )
 from applefit.errors import AppleFitError
@@ -65,11 +66,15 @@ class ThesisChain:
         self.seg = YOLO(str(seg_path), task="segment")
         self.pose = YOLO(str(pose_path), task="pose")
         self.conf = conf
+        # The export's input size, as applefit reads it from the metadata: predict's own default for
+        # a dynamic-shape export is 640, which would give this side a larger input than applefit's.
+        self.imgsz = {name: max(YoloModel(path, task=task, threads=1).info.imgsz)
+                      for name, path, task in (("seg", seg_path, "segment"), ("pose", pose_path, "pose"))}
 
     def predict(self, bgr: np.ndarray) -> tuple[Any, Any]:
         """Both models' ultralytics results for one BGR image."""
-        return (self.seg.predict(bgr, conf=self.conf, verbose=False)[0],
-                self.pose.predict(bgr, conf=self.conf, verbose=False)[0])
+        return (self.seg.predict(bgr, conf=self.conf, imgsz=self.imgsz["seg"], verbose=False)[0],
+                self.pose.predict(bgr, conf=self.conf, imgsz=self.imgsz["pose"], verbose=False)[0])
 
     def measure(self, seg: Any, pose: Any, depth_m: np.ndarray, intrinsics: Any) -> list[dict[str, float]]:
         """The thesis's per-apple step on ultralytics' results; ``depth_m`` metres, NaN where invalid."""
