@@ -204,6 +204,7 @@ def measure_hand(frames: Sequence[AkFruitFrame], cfg: GeometryConfig) -> SourceR
             wide_est = estimate_apples(frame.depth_mm, frame.intrinsics, masks[spheres], keypoints=None,
                                        depth_scale=0.001, rgb=frame.rgb, config=wide)
             for i, e in zip(spheres, wide_est, strict=True):
+                e.index = i  # its mask's index in the frame, not in the spheres' sub-stack
                 est[i] = e
         for view, e in zip(views, est, strict=True):
             view.est, view.iou, view.score = e, 1.0, 1.0

@@ -5,8 +5,9 @@ patches of background as apples; static, they then track cleanly and are counted
 verifier sees one detection at a time, cut as the keypoint model cuts it (a square of
 ``margin`` times the mask box's longer side, resized to ``crop_px``, the mask as a fourth
 channel; :func:`applefit.detect.keypoints.crop_inputs`), and returns the probability that
-the mask is an apple. It was trained on the bundled segmentation model's own detections
-on synthetic frames, apples against leaves and background (MODEL_CARD.md);
+the mask is an apple. It was trained on the bundled segmentation weights' own detections
+(run at 416 px, their input until 24 Dec 2026) on synthetic frames, apples against leaves and
+background (MODEL_CARD.md);
 :class:`~applefit.detect.Detector` drops detections under ``detect.verify_min``.
 
 ONNX interface (``apple_verify.onnx``): input ``crops`` (N, 4, S, S) float32 (RGB in

@@ -203,6 +203,10 @@ def test_hand_mask_geometry(frames: list[akfruit.AkFruitFrame]) -> None:
         if v.obj.diameter_mm == 120.0:
             # The big sphere's outline is 60-90 px across at this range: a loose 10 % is physical scale.
             assert abs(v.diameter_mm("radius") / 120.0 - 1) < 0.10, v.frame_name
+    # Every estimate, the spheres' measured again with their own settings too, names its mask in the frame.
+    for f, frame in enumerate(frames):
+        assert [v.est.index for v in result.views if v.frame == f and v.est is not None] == list(
+            range(len(frame.objects)))
 
 
 def test_the_big_sphere_is_measured_not_held_at_the_apples_radius_prior(frames: list[akfruit.AkFruitFrame]) -> None:
