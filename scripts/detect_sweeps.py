@@ -2,7 +2,8 @@
 """Threshold sweeps of the detection models on held-out synthetic frames (seeds 200000+), for the model card.
 
 1. segmentation recall / precision of apples >= 30 % visible against the score threshold (200 frames), and of
-   the pipeline's detections at the defaults (verifier, duplicates dropped: what Pipeline.detect gives);
+   the pipeline's detections at the defaults (verifier, duplicates dropped, pieces of one apple joined: what
+   Pipeline.measure gives);
 2. keypoint confidence as a visibility test: medians, precision / recall per threshold, AUC (100 frames);
 3. the 3D axis from the model's keypoints against ``detect.kpt_conf`` (80 frames, apples 0.3-1.0 m,
    at least 50 % visible, found with mask IoU >= 0.5).
@@ -53,7 +54,8 @@ def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int
     rows = []
     for i in range(n_frames):
         f = held_out_frame(first_seed + i, colour)
-        found = pipe.detect(RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics))
+        # Pipeline.measure, not detect: the pieces of one apple are joined on their fitted spheres.
+        found = pipe.measure(RGBDFrame(rgb=f.rgb, depth=f.depth, intrinsics=f.intrinsics, depth_scale=f.depth_scale))
         full.add(Detections(boxes=found.boxes, scores=found.scores, classes=np.zeros(len(found), np.int64),
                             masks=found.masks), f.masks, whole_visible(f))
         vis = np.array([a.visible_fraction for a in f.apples])
@@ -75,8 +77,9 @@ def recall_and_keypoints(pipe: Pipeline, n_frames: int = 200, n_pose_frames: int
     for c, st in stats.items():
         print(f"conf {c}: box recall {st.box_recall:.3f} mask recall {st.mask_recall:.3f} "
               f"precision {st.precision:.3f} n {st.n_truth}")
-    print(f"pipeline detections (conf {pipe.detector.config.conf}, verifier "
-          f"{'on' if pipe.detector.verify_model is not None else 'off'}, duplicates dropped): box recall "
+    print(f"pipeline detections (Pipeline.measure: conf {pipe.detector.config.conf}, verifier "
+          f"{'on' if pipe.detector.verify_model is not None else 'off'}, duplicates dropped, pieces joined): "
+          f"box recall "
           f"{full.box_recall:.3f} mask recall {full.mask_recall:.3f} precision {full.precision:.3f} "
           f"({full.false_positives} of {full.n_detections} on no apple's box) n {full.n_truth}, "
           f"median mask IoU {np.median(full.mask_ious):.3f}")

@@ -5,7 +5,8 @@ Every path through applefit measures a frame here: ``applefit demo``, the benchm
 
 - :class:`Pipeline` (a :class:`Measure`): the detection models (:mod:`applefit.detect`),
   duplicate masks dropped (:func:`duplicate_masks`), pixels two masks claim given to one
-  (:func:`split_overlaps`), then :func:`applefit.estimate_apples`.
+  (:func:`split_overlaps`), then :func:`applefit.estimate_apples`; detections that are pieces of
+  one apple (a leaf across it) measured once on their joined mask (:func:`join_pieces`).
   ``Pipeline.from_config().process(rgb, depth, K)`` measures one frame given as arrays.
 - :class:`GroundTruthMeasure`: the masks and keypoints of a synthetic bag's ground truth
   (the geometry alone); :func:`make_measure` picks one by :class:`MeasureMode`.
@@ -34,6 +35,7 @@ from applefit.pipeline.measure import (
                                        make_measure,
 )
 from applefit.pipeline.overlaps import split_overlaps
+from applefit.pipeline.pieces import join_pieces, piece_groups
 from applefit.pipeline.processor import FrameProcessor, FrameResult
 from applefit.pipeline.run import RESULTS_TOPIC, RunSummary, run_bag
 from applefit.pipeline.truth import match_truth
@@ -54,9 +56,11 @@ __all__ = [
     "RunSummary",
     "detect_ahead",
     "duplicate_masks",
+    "join_pieces",
     "make_measure",
     "match_truth",
     "one_blas_thread",
+    "piece_groups",
     "run_bag",
     "split_overlaps",
 ]

@@ -37,6 +37,7 @@ from applefit.geometry.config import GeometryConfig
 from applefit.pipeline.duplicates import duplicate_masks
 from applefit.pipeline.frame import FrameLike, RGBDFrame
 from applefit.pipeline.overlaps import split_overlaps
+from applefit.pipeline.pieces import join_pieces, piece_groups
 from applefit.pipeline.truth import TRUTH_MIN_MASK_PX, TRUTH_MIN_VISIBLE, match_truth
 from applefit.results import AppleEstimate
 
@@ -112,18 +113,24 @@ class Pipeline:
     lower-scoring one is dropped as a duplicate detection, so one apple is not measured
     (and tracked) twice, unless the depth shows two objects (:func:`duplicate_masks`). A pixel
     that two kept masks claim goes to one of them (:func:`~applefit.pipeline.overlaps.split_overlaps`).
+    Detections whose fitted centers lie within ``join_radius_factor`` times the larger radius of
+    each other are pieces of one apple (a leaf across it) and are measured once, on their joined
+    mask (:mod:`applefit.pipeline.pieces`; 0 = off).
     Build it with :meth:`from_config`; call :meth:`process` on arrays or :meth:`measure`
     on a frame.
     """
 
     def __init__(self, detector: Detector, *, geometry: GeometryConfig | None = None,
-                 max_covered: float = 0.7) -> None:
+                 max_covered: float = 0.7, join_radius_factor: float = 1.0) -> None:
         self.detector = detector
         base = geometry if geometry is not None else GeometryConfig()
         # The detector's masks and keypoints have their own errors, not the exact ones' defaults.
         self.geometry = dataclasses.replace(base, mask_edge_sigma_px=float(detector.config.mask_edge_sigma_px),
                                             keypoint_sigma_r=float(detector.config.keypoint_sigma_r))
         self.max_covered = float(max_covered)
+        if not join_radius_factor >= 0:
+            raise InputError(f"join_radius_factor must be >= 0, got {join_radius_factor}")
+        self.join_radius_factor = float(join_radius_factor)
 
     @classmethod
     def from_config(cls, path: str | Path | None = None, *, threads: int | None = 1,
@@ -167,7 +174,14 @@ class Pipeline:
         return Measurement([], masks, found.keypoints[keep], found.scores[keep], found.boxes[keep], truth)
 
     def estimate(self, frame: FrameLike, found: Measurement) -> Measurement:
-        """The geometry of each detected apple."""
+        """The geometry of each detected apple; pieces of one apple joined (``join_radius_factor``)."""
+        measured = self._geometry(frame, found)
+        if self.join_radius_factor > 0 and len(measured.apples) > 1:
+            measured, _ = join_pieces(frame, measured, piece_groups(measured, factor=self.join_radius_factor),
+                                      self._geometry)
+        return measured
+
+    def _geometry(self, frame: FrameLike, found: Measurement) -> Measurement:
         return _estimate(frame, found, self.geometry, channels=self.detector.config.channels)
 
     def measure(self, frame: FrameLike) -> Measurement:

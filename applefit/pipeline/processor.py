@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from applefit.detect import mask_boxes
 from applefit.pipeline.frame import FrameLike
 from applefit.pipeline.measure import Measure, Measurement
+from applefit.pipeline.pieces import join_pieces
 from applefit.results import AppleEstimate, AppleStatus, Method, SphereStatus, estimate_row
 from applefit.track import AppleTracker
 
@@ -109,7 +109,12 @@ class FrameProcessor:
                                   evidence=[geometry_evidence(a, border_weight=self.tracker.config.border_weight)
                                             for a in m.apples], low=low)
         if self.tracker.last_merged:
-            m, ids = self._join_pieces(frame, m, ids, self.tracker.last_merged)
+            # One apple seen in pieces (the tracker merged them): measured once, on the joined mask.
+            parent = np.arange(len(ids))
+            for j, head in self.tracker.last_merged.items():
+                parent[j] = head
+            m, kept = join_pieces(frame, m, parent, self.measure.estimate)
+            ids = [i for i, k in zip(ids, kept, strict=True) if k]
         if 0 in ids:  # low-scoring detections that extend no track are not reported
             m, ids = _select(m, ids, np.array([i != 0 for i in ids], dtype=bool))
         confirmed = [self.tracker.is_confirmed(i) for i in ids]
@@ -117,25 +122,6 @@ class FrameProcessor:
         self.count += 1
         self.apples += len(ids)
         return result
-
-    def _join_pieces(self, frame: FrameLike, m: Measurement, ids: list[int],
-                     merged: dict[int, int]) -> tuple[Measurement, list[int]]:
-        """One apple seen in several pieces (the tracker merged them): measured once, on the joined mask."""
-        # A weak group that extends no track (ID 0) is dropped after this: not worth measuring again.
-        heads = sorted({h for h in merged.values() if ids[h]})
-        masks, boxes = m.masks.copy(), m.boxes.copy()
-        apples = list(m.apples)
-        for h in heads:
-            for j, p in merged.items():
-                if p == h:
-                    masks[h] |= m.masks[j]
-            # The joined mask is no detector's: its box comes from the mask; every other keeps its own.
-            boxes[h] = mask_boxes(masks[h][None])[0]
-            one = Measurement([], masks[h][None], m.keypoints[[h]], m.scores[[h]], boxes[[h]],
-                              [m.truth[h]] if len(m.truth) == len(m.masks) else [])
-            apples[h] = self.measure.estimate(frame, one).apples[0]
-        joined = Measurement(apples, masks, m.keypoints, m.scores, boxes, m.truth)
-        return _select(joined, ids, np.array([j not in merged for j in range(len(ids))], dtype=bool))
 
 
 def _select(m: Measurement, ids: list[int], keep: np.ndarray) -> tuple[Measurement, list[int]]:
