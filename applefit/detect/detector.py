@@ -122,6 +122,10 @@ class DetectConfig:
     # Pixels that two kept masks both claim go to one of them where depth or colour tells the two
     # objects apart (applefit.pipeline.split_overlaps, run by the Pipeline after the duplicates).
     split_overlaps: bool = True
+    # Detections whose fitted sphere centers lie within the larger radius of each other are pieces of
+    # one apple (a leaf across it): the Pipeline measures them once, on their joined mask
+    # (applefit.pipeline.pieces, after the geometry).
+    join_pieces: bool = True
 
     def __post_init__(self) -> None:
         parse_tiles(self.tiles)

@@ -115,7 +115,7 @@ class Pipeline:
     that two kept masks claim goes to one of them (:func:`~applefit.pipeline.overlaps.split_overlaps`).
     Detections whose fitted centers lie within ``join_radius_factor`` times the larger radius of
     each other are pieces of one apple (a leaf across it) and are measured once, on their joined
-    mask (:mod:`applefit.pipeline.pieces`; 0 = off).
+    mask (:mod:`applefit.pipeline.pieces`; ``detect.join_pieces: false`` or 0 = off).
     Build it with :meth:`from_config`; call :meth:`process` on arrays or :meth:`measure`
     on a frame.
     """
@@ -176,7 +176,7 @@ class Pipeline:
     def estimate(self, frame: FrameLike, found: Measurement) -> Measurement:
         """The geometry of each detected apple; pieces of one apple joined (``join_radius_factor``)."""
         measured = self._geometry(frame, found)
-        if self.join_radius_factor > 0 and len(measured.apples) > 1:
+        if self.detector.config.join_pieces and self.join_radius_factor > 0 and len(measured.apples) > 1:
             measured, _ = join_pieces(frame, measured, piece_groups(measured, factor=self.join_radius_factor),
                                       self._geometry)
         return measured

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -51,10 +53,14 @@ def test_the_two_pieces_of_one_apple_are_measured_once_on_their_joined_mask(pipe
     assert np.array_equal(out.masks[others], found.masks[others])
 
 
-def test_without_joining_the_pieces_stay_two_apples_each_measured_apart(pipeline: Pipeline) -> None:
+def test_without_joining_the_pieces_stay_two_apples_each_measured_apart(pipeline: Pipeline, tmp_path: Path) -> None:
     f, frame, found, big = _split_frame()
-    apart = Pipeline(pipeline.detector, geometry=pipeline.geometry, join_radius_factor=0.0).estimate(frame, found)
+    params = tmp_path / "params.yaml"
+    params.write_text("detect:\n  join_pieces: false\n")
+    apart = Pipeline.from_config(params).estimate(frame, found)
     assert len(apart.apples) == len(f.apples) + 1
+    zero = Pipeline(pipeline.detector, geometry=pipeline.geometry, join_radius_factor=0.0).estimate(frame, found)
+    assert np.array_equal([a.radius for a in zero.apples], [a.radius for a in apart.apples], equal_nan=True)
     # Their fitted centers lie within the apple's radius of each other: what piece_groups joins on.
     parent = piece_groups(apart, factor=1.0)
     assert parent[-1] == big
