@@ -99,3 +99,4 @@ detect:
   verify_model: ""             # ONNX file ("" = bundled applefit/models/apple_verify.onnx)
   verify_min: 0.05             # detections the verifier gives a lower apple probability are dropped
   split_overlaps: true         # a pixel two kept masks claim goes to one of them, by depth, else colour (Pipeline)
+  join_pieces: true            # detections on one fitted sphere (one apple cut by a leaf) measured as one (Pipeline)
