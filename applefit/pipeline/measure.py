@@ -75,6 +75,15 @@ class Measurement:
     def __len__(self) -> int:
         return len(self.masks)
 
+    def select(self, keep: np.ndarray) -> Measurement:
+        """The entries where ``keep`` ((N,) bool), in order; the apples renumbered to their new places."""
+        kept = np.flatnonzero(keep)
+        apples = [self.apples[int(j)] for j in kept] if len(self.apples) == len(self.masks) else list(self.apples)
+        for index, apple in enumerate(apples):
+            apple.index = index
+        truth = [self.truth[int(j)] for j in kept] if len(self.truth) == len(self.masks) else list(self.truth)
+        return Measurement(apples, self.masks[keep], self.keypoints[keep], self.scores[keep], self.boxes[keep], truth)
+
 
 class Measure(Protocol):
     """From a frame to its measured apples, in two halves (see the module docstring).

@@ -62,10 +62,4 @@ def join_pieces(frame: FrameLike, found: Measurement, parent: np.ndarray,
                                   scores=found.scores[[head]], boxes=boxes[[head]],
                                   truth=[found.truth[head]] if has_truth else [])
         apples[head] = estimate(frame, one).apples[0]
-    kept = np.flatnonzero(keep)
-    joined = [apples[int(j)] for j in kept]
-    for index, apple in enumerate(joined):
-        apple.index = index
-    truth = [found.truth[int(j)] for j in kept] if has_truth else list(found.truth)
-    return dataclasses.replace(found, apples=joined, masks=masks[keep], keypoints=found.keypoints[keep],
-                               scores=found.scores[keep], boxes=boxes[keep], truth=truth), keep
+    return dataclasses.replace(found, apples=apples, masks=masks, boxes=boxes).select(keep), keep

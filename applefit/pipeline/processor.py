@@ -110,9 +110,11 @@ class FrameProcessor:
                                             for a in m.apples], low=low)
         if self.tracker.last_merged:
             # One apple seen in pieces (the tracker merged them): measured once, on the joined mask.
+            # A group that extends no track (ID 0) is dropped below: not worth measuring again.
             parent = np.arange(len(ids))
             for j, head in self.tracker.last_merged.items():
-                parent[j] = head
+                if ids[head]:
+                    parent[j] = head
             m, kept = join_pieces(frame, m, parent, self.measure.estimate)
             ids = [i for i, k in zip(ids, kept, strict=True) if k]
         if 0 in ids:  # low-scoring detections that extend no track are not reported
@@ -126,10 +128,4 @@ class FrameProcessor:
 
 def _select(m: Measurement, ids: list[int], keep: np.ndarray) -> tuple[Measurement, list[int]]:
     """The apples of ``m`` (and their IDs) where ``keep``, renumbered in order."""
-    kept = np.flatnonzero(keep)
-    apples = [m.apples[int(j)] for j in kept]
-    for new_index, a in enumerate(apples):
-        a.index = new_index
-    truth = [m.truth[int(j)] for j in kept] if len(m.truth) == len(m.masks) else list(m.truth)
-    selected = Measurement(apples, m.masks[keep], m.keypoints[keep], m.scores[keep], m.boxes[keep], truth)
-    return selected, [ids[int(j)] for j in kept]
+    return m.select(keep), [i for i, k in zip(ids, keep, strict=True) if k]
