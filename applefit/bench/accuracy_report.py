@@ -117,8 +117,13 @@ def _angle_deg(a: np.ndarray | None, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(float(np.dot(a, b)), -1.0, 1.0))))
 
 
-def _axis(inside: Sequence[Sample]) -> dict[str, dict[str, dict[str, float]]]:
-    """3D axis angular error by range and keypoint visibility, degrees."""
+def _axis(inside: Sequence[Sample], min_visible: float) -> dict[str, dict[str, dict[str, float]]]:
+    """3D axis angular error by range and keypoint visibility, degrees.
+
+    Every row counts apples of any visible fraction except the last, "stem visible (truth),
+    visible >= X %": the apples of the sizing tables (at least ``min_visible`` visible), which is
+    how issue 12 states the axis target.
+    """
     kinds: tuple[tuple[str, tuple[AxisStatus, ...]], ...] = (
         (AxisStatus.STEM_AND_BASE, (AxisStatus.STEM_AND_BASE,)), (AxisStatus.STEM_ONLY, (AxisStatus.STEM_ONLY,)),
         (AxisStatus.BASE_ONLY, (AxisStatus.BASE_ONLY,)),
@@ -134,11 +139,17 @@ def _axis(inside: Sequence[Sample]) -> dict[str, dict[str, dict[str, float]]]:
         # By the truth instead of the estimate: apples whose stem is visible, whatever keypoints were
         # reported (an apple without an axis counts in n_truth, not in the angles).
         truly = [s for s in inside if lo <= s.gt.center[2] < hi and s.gt.keypoints[0, 2] > 0]
-        ang = np.array([_angle_deg(_est(s).axis, s.gt.axis) for s in truly], dtype=float)
-        ang = ang[np.isfinite(ang)]
-        cell["stem visible (truth)"] = {"n": int(ang.size), "n_truth": len(truly), "median_deg": _pct(ang, 50),
-                                        "p90_deg": _pct(ang, 90)}
+        cell["stem visible (truth)"] = _truth_axis_cell(truly)
+        cell[f"stem visible (truth), visible >= {100 * min_visible:.0f} %"] = _truth_axis_cell(
+            [s for s in truly if s.gt.visible_fraction >= min_visible])
     return out
+
+
+def _truth_axis_cell(truly: Sequence[Sample]) -> dict[str, float]:
+    """Axis errors of apples whose stem is truly visible; ``n_truth`` also counts those without an axis."""
+    ang = np.array([_angle_deg(_est(s).axis, s.gt.axis) for s in truly], dtype=float)
+    ang = ang[np.isfinite(ang)]
+    return {"n": int(ang.size), "n_truth": len(truly), "median_deg": _pct(ang, 50), "p90_deg": _pct(ang, 90)}
 
 
 def _detection(samples: Sequence[Sample], min_visible: float, unmatched: int) -> dict[str, Any]:
@@ -204,7 +215,7 @@ def report(samples: Sequence[Sample], *, min_visible: float, detect_ms: Sequence
         "n_true": len(samples), "n_measured": len(measured),
         "tables": tables,
         "perspective": _perspective(groups["distance"]),
-        "axis": _axis(inside),
+        "axis": _axis(inside, min_visible),
         "sigma": sigma,
         "statuses": dict(Counter(str(_est(s).status) for s in measured).most_common()),
         "methods": dict(Counter(str(_est(s).method) for s in measured).most_common()),
@@ -300,12 +311,14 @@ def print_full(rep: dict[str, Any], *, min_visible: float) -> None:
     print(format_table(["bin", "n", "mean change mm", "mean |change| mm", "mean change %", "mean Z m"],
                        [[label, c["n"], c["mean_change_mm"], c["mean_abs_change_mm"], c["mean_change_pct"],
                          c["mean_z_m"]] for label, c in rep["perspective"].items()]))
-    print("\n## 3D axis angular error, degrees, by keypoint visibility (target: stem visible, up to 1.0 m)")
+    print("\n## 3D axis angular error, degrees, by keypoint visibility (target: stem visible, 0.3-1.0 m, the last "
+          "row of each range)")
     print(format_table(["distance", "keypoints", "n", "of", "median deg", "p90 deg"],
                        [[rng, kind, c["n"], c.get("n_truth", ""), c["median_deg"], c["p90_deg"]]
                         for rng, kinds in rep["axis"].items() for kind, c in kinds.items()]))
     print('("keypoints": what the estimate reports; "stem visible (truth)": the apples whose stem is truly visible, '
-          '"of" their number, n those with an axis)')
+          '"of" their number, n those with an axis; every row but the last of each range counts apples of any '
+          'visible fraction)')
     _print_tail(rep)
 
 

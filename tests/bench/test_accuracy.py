@@ -166,3 +166,23 @@ def test_an_unknown_colour_degradation_is_refused(tmp_path, capsys):
     assert main(["bench", "accuracy", "--apples", "10", "--cache", str(empty), "--colour", "sepia"]) == 1
     assert "unknown colour degradation 'sepia'" in capsys.readouterr().err
     assert not empty.exists() or not any(empty.iterdir())  # refused before any frame was rendered
+
+
+def test_the_axis_target_row_counts_the_sizing_tables_apples(tmp_path, cache, capsys):
+    """Issue 12's axis target is over apples at least 50 % visible; the other rows count any visible fraction."""
+    any_row, target_row = "stem visible (truth)", "stem visible (truth), visible >= 50 %"
+    default = _bench(tmp_path, cache, "--masks", "gt")["runs"]["gt"]["axis"]
+    every = _bench(tmp_path, cache, "--masks", "gt", "--min-visible", "0")["runs"]["gt"]["axis"]
+    assert "stem visible (truth), visible >= 50 %" in capsys.readouterr().out
+    counted = 0
+    for rng in ("0.3-1.0 m", "1.0-2.0 m"):
+        # At --min-visible 0 the target row is the any-visibility row; at 0.5 a subset of it.
+        assert every[rng]["stem visible (truth), visible >= 0 %"] == every[rng][any_row]
+        assert default[rng][any_row] == every[rng][any_row]
+        cell = default[rng][target_row]
+        assert cell["n"] <= cell["n_truth"] <= default[rng][any_row]["n_truth"]
+        counted += cell["n_truth"]
+        if cell["n"]:
+            # Exact keypoints: an axis within a few tens of degrees, not garbage.
+            assert 0.0 <= cell["median_deg"] < 45.0
+    assert counted > 0
