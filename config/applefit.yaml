@@ -30,6 +30,7 @@ geometry:
   noise_correlation_px: 50.0   # pixels per independent depth sample (for honest sigmas)
   mask_edge_sigma_px: 0.5      # 1-sigma error of the mask outline, pixels
   keypoint_sigma_r: 0.0        # 1-sigma keypoint error, share of the apple's image radius (0: exact; lifted onto the sphere by ray)
+  stem_radius_share: 0.72      # stem keypoint's distance from the centre / radius (stem cavity; YCB 013 real-apple scan; 1.0 = sphere)
   refine_outline: true         # move the outline onto the colour edge; label occlusion boundaries by depth
   refine_search_px: 4.0        # how far along each outline normal the refinement looks, pixels
   grabcut_band_px: 0           # > 0: a detector's mask the refinement finds too wide is re-cut by GrabCut within this many pixels of its outline (3 measured); 0 = off

@@ -120,9 +120,9 @@ def _angle_deg(a: np.ndarray | None, b: np.ndarray) -> float:
 def _axis(inside: Sequence[Sample], min_visible: float) -> dict[str, dict[str, dict[str, float]]]:
     """3D axis angular error by range and keypoint visibility, degrees.
 
-    Every row counts apples of any visible fraction except the last, "stem visible (truth),
-    visible >= X %": the apples of the sizing tables (at least ``min_visible`` visible), which is
-    how issue 12 states the axis target.
+    Every row counts apples of any visible fraction except "stem visible (truth), visible >= X %":
+    the apples of the sizing tables (at least ``min_visible`` visible), which is how issue 12
+    states the axis target; the rows after it split those by shape.
     """
     kinds: tuple[tuple[str, tuple[AxisStatus, ...]], ...] = (
         (AxisStatus.STEM_AND_BASE, (AxisStatus.STEM_AND_BASE,)), (AxisStatus.STEM_ONLY, (AxisStatus.STEM_ONLY,)),
@@ -140,8 +140,11 @@ def _axis(inside: Sequence[Sample], min_visible: float) -> dict[str, dict[str, d
         # reported (an apple without an axis counts in n_truth, not in the angles).
         truly = [s for s in inside if lo <= s.gt.center[2] < hi and s.gt.keypoints[0, 2] > 0]
         cell["stem visible (truth)"] = _truth_axis_cell(truly)
-        cell[f"stem visible (truth), visible >= {100 * min_visible:.0f} %"] = _truth_axis_cell(
-            [s for s in truly if s.gt.visible_fraction >= min_visible])
+        target = [s for s in truly if s.gt.visible_fraction >= min_visible]
+        cell[f"stem visible (truth), visible >= {100 * min_visible:.0f} %"] = _truth_axis_cell(target)
+        # The shapes apart: a sphere's stem keypoint lies on it, an apple's in its stem cavity.
+        for shape in sorted({s.gt.shape for s in inside}):
+            cell[f"  of them {shape}"] = _truth_axis_cell([s for s in target if s.gt.shape == shape])
     return out
 
 
@@ -311,14 +314,14 @@ def print_full(rep: dict[str, Any], *, min_visible: float) -> None:
     print(format_table(["bin", "n", "mean change mm", "mean |change| mm", "mean change %", "mean Z m"],
                        [[label, c["n"], c["mean_change_mm"], c["mean_abs_change_mm"], c["mean_change_pct"],
                          c["mean_z_m"]] for label, c in rep["perspective"].items()]))
-    print("\n## 3D axis angular error, degrees, by keypoint visibility (target: stem visible, 0.3-1.0 m, the last "
-          "row of each range)")
+    print("\n## 3D axis angular error, degrees, by keypoint visibility (target: stem visible, 0.3-1.0 m, visible >= "
+          f"{100 * min_visible:.0f} %)")
     print(format_table(["distance", "keypoints", "n", "of", "median deg", "p90 deg"],
                        [[rng, kind, c["n"], c.get("n_truth", ""), c["median_deg"], c["p90_deg"]]
                         for rng, kinds in rep["axis"].items() for kind, c in kinds.items()]))
     print('("keypoints": what the estimate reports; "stem visible (truth)": the apples whose stem is truly visible, '
-          '"of" their number, n those with an axis; every row but the last of each range counts apples of any '
-          'visible fraction)')
+          '"of" their number, n those with an axis; the other rows count apples of any visible fraction, '
+          'except the shapes, which split the target row)')
     _print_tail(rep)
 
 

@@ -233,7 +233,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         cone = pc.center / np.linalg.norm(pc.center)
         stem = None
         if kp is not None:
-            stem, _, _, _ = stem_axis(kp, k, pc.center, pc.radius_m, sigma_r=cfg.keypoint_sigma_r)
+            stem, _, _, _ = stem_axis(kp, k, pc.center, pc.radius_m, sigma_r=cfg.keypoint_sigma_r,
+                                      stem_radius_share=cfg.stem_radius_share)
             out.caliper_axis_source = CaliperAxisSource.KEYPOINTS if stem is not None else CaliperAxisSource.NONE
         if stem is None and cfg.assume_stem_up:
             stem, out.caliper_axis_source = np.array([0.0, -1.0, 0.0]), CaliperAxisSource.ASSUMED_UP
@@ -291,8 +292,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
 
     out.theta = thesis_theta(kp)
     if kp is not None and np.isfinite(out.radius):
-        out.axis, out.axis_status, out.stem_point, out.base_point = stem_axis(kp, k, out.center, out.radius,
-                                                                             sigma_r=cfg.keypoint_sigma_r)
+        out.axis, out.axis_status, out.stem_point, out.base_point = stem_axis(
+            kp, k, out.center, out.radius, sigma_r=cfg.keypoint_sigma_r, stem_radius_share=cfg.stem_radius_share)
     elif kp is not None:
         out.axis_status = axis_status(kp)
     return out

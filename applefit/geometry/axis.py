@@ -3,7 +3,9 @@
 Keypoint rows are stem, base_left, base_right; columns u, v (pixels), confidence (<= 0 or NaN:
 not visible). A stem is thin and base points often lie where the depth is missing or belongs to
 something else, so each keypoint's 3D point is where its viewing ray meets the fitted sphere
-(front intersection), or, if the ray misses, the sphere point closest to the ray.
+(front intersection), or, if the ray misses, the sphere point closest to the ray. The stem
+keypoint sits at the bottom of the stem cavity, inside the sphere, and is lifted onto a
+concentric sphere that much smaller (``stem_radius_share``).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import math
 import numpy as np
 
 from applefit.camera import CameraIntrinsics
+from applefit.errors import InputError
 from applefit.results.status import AxisStatus
 
 STEM, BASE_LEFT, BASE_RIGHT = 0, 1, 2
@@ -103,22 +106,35 @@ def lift_noisy(rays: np.ndarray, center: np.ndarray, radius_m: float, sigma_r: f
     return points
 
 
+def _lift(rays: np.ndarray, center: np.ndarray, radius_m: float, sigma_r: float) -> np.ndarray:
+    """Rays onto the sphere: by intersection for exact keypoints (``sigma_r`` 0), else :func:`lift_noisy`."""
+    return lift_noisy(rays, center, radius_m, sigma_r) if sigma_r > 0 else lift_to_sphere(rays, center, radius_m)[0]
+
+
 def stem_axis(keypoints: np.ndarray | None, intrinsics: CameraIntrinsics, center: np.ndarray,
-              radius_m: float, *, sigma_r: float = 0.0) -> tuple[np.ndarray | None, AxisStatus, np.ndarray, np.ndarray]:
+              radius_m: float, *, sigma_r: float = 0.0,
+              stem_radius_share: float = 1.0) -> tuple[np.ndarray | None, AxisStatus, np.ndarray, np.ndarray]:
     """3D axis (unit, base -> stem, through ``center``), status, stem point and base point (NaN if unseen).
 
     The stem gives a = (S - C)/|S - C|; the base midpoint M = C - R cos45 a gives a = (C - M)/|C - M|;
     with both, the two unit vectors are averaged. The base point returned is C - R a. ``sigma_r``:
     the keypoints' 1-sigma image error as a share of the apple's image radius (0: exact keypoints,
-    lifted by ray intersection; else :func:`lift_noisy`).
+    lifted by ray intersection; else :func:`lift_noisy`). ``stem_radius_share``: the stem point S
+    lies that share of R from C (an apple's stem cavity; 1 = on the sphere), so the stem keypoint
+    is lifted onto that smaller sphere: lifted onto the whole sphere, a stem seen near the limb
+    would be tilted towards the camera.
     """
+    if not stem_radius_share > 0:
+        raise InputError(f"stem_radius_share must be > 0, got {stem_radius_share}")
     nan3 = np.full(3, np.nan)
     status = axis_status(keypoints)
     if status == AxisStatus.NONE or not (np.all(np.isfinite(center)) and np.isfinite(radius_m)):
         return None, status, nan3, nan3
     kp = np.asarray(keypoints, float)
     rays = intrinsics.rays(kp[:, 0], kp[:, 1])
-    pts = lift_noisy(rays, center, radius_m, sigma_r) if sigma_r > 0 else lift_to_sphere(rays, center, radius_m)[0]
+    # Row STEM onto the stem's sphere, the base rows onto the apple's.
+    pts = np.concatenate([_lift(rays[:1], center, stem_radius_share * radius_m, sigma_r / stem_radius_share),
+                          _lift(rays[1:], center, radius_m, sigma_r)])
     votes = []
     stem_pt = nan3
     if status in (AxisStatus.STEM_AND_BASE, AxisStatus.STEM_ONLY):
@@ -136,5 +152,5 @@ def stem_axis(keypoints: np.ndarray | None, intrinsics: CameraIntrinsics, center
         return None, status, nan3, nan3
     axis = axis / norm
     if not np.all(np.isfinite(stem_pt)):
-        stem_pt = center + radius_m * axis
+        stem_pt = center + stem_radius_share * radius_m * axis
     return axis, status, stem_pt, center - radius_m * axis

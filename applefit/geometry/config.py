@@ -96,6 +96,11 @@ class GeometryConfig:
     # keypoints (lifted onto the sphere by ray intersection); a model's keypoints replace it with
     # detect.keypoint_sigma_r (applefit.geometry.axis.lift_noisy).
     keypoint_sigma_r: float = 0.0
+    # Distance of the stem keypoint from the apple's centre, as a share of its radius: the stalk
+    # is attached at the bottom of the stem cavity, 0.72 R from the centre on the YCB 013 scan of a
+    # real apple (Calli et al. 2015; ycb_013_apple). 1.0 is a sphere's (a surface point). The stem
+    # keypoint is lifted onto that sphere (applefit.geometry.axis.stem_axis).
+    stem_radius_share: float = 0.72
     # Without visible keypoints, take the stem axis as image-up for the caliper circle (apples
     # hang stem-up; the thesis's theta is measured from that vertical too).
     assume_stem_up: bool = True
@@ -142,6 +147,8 @@ class GeometryConfig:
             raise ConfigError(f"geometry residual must be 'ray' or 'orthogonal', got {self.residual!r}")
         if self.keypoint_sigma_r < 0:
             raise ConfigError(f"geometry keypoint_sigma_r must be >= 0, got {self.keypoint_sigma_r}")
+        if not 0 < self.stem_radius_share <= 1.5:
+            raise ConfigError(f"geometry stem_radius_share must be in (0, 1.5], got {self.stem_radius_share}")
         if self.edge_erode_px < 0 or self.border_margin_px < 0 or self.mask_edge_sigma_px < 0:
             raise ConfigError("geometry edge_erode_px, border_margin_px and mask_edge_sigma_px must be >= 0")
         if not 0 <= self.caliper_min_gain <= self.caliper_max_gain:

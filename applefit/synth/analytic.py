@@ -55,13 +55,18 @@ def perpendicular_in_view(center: np.ndarray, axis: np.ndarray) -> np.ndarray:
 
 
 def sphere_keypoints(intrinsics: CameraIntrinsics, center: np.ndarray, radius_m: float, axis: np.ndarray,
-                     *, visibility: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np.ndarray:
-    """(3, 3) keypoints [u, v, confidence] (stem, base_left, base_right) by the synth definition."""
+                     *, visibility: tuple[float, float, float] = (1.0, 1.0, 1.0),
+                     stem_radius_share: float = 1.0) -> np.ndarray:
+    """(3, 3) keypoints [u, v, confidence] (stem, base_left, base_right) by the synth definition.
+
+    ``stem_radius_share``: the stem point lies that share of the radius from the centre (1: on
+    the sphere; an apple's stem cavity puts it deeper).
+    """
     c = np.asarray(center, float)
     a = np.asarray(axis, float) / np.linalg.norm(axis)
     uvec = perpendicular_in_view(c, a)
     s45 = math.sqrt(0.5)
-    pts = np.stack([c + radius_m * a, c - radius_m * s45 * a + radius_m * s45 * uvec,
+    pts = np.stack([c + stem_radius_share * radius_m * a, c - radius_m * s45 * a + radius_m * s45 * uvec,
                     c - radius_m * s45 * a - radius_m * s45 * uvec])
     uv = intrinsics.project(pts)
     if uv[1, 0] > uv[2, 0]:  # left = smaller u

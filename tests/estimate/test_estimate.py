@@ -12,6 +12,7 @@ import pytest
 from applefit import CameraIntrinsics, InputError, estimate_apples
 from applefit.camera import D435_640x480 as K
 from applefit.errors import AppleFitError, ConfigError
+from applefit.geometry import stem_axis
 from applefit.synth.analytic import add_depth_noise, point_visible, sphere_depth, sphere_keypoints
 
 
@@ -110,27 +111,66 @@ def _random_axis(rng: np.random.Generator, center: np.ndarray, towards_camera_de
     return axis
 
 
-def test_axis_and_theta_from_keypoints():
+def _angle_deg(a: np.ndarray | None, b: np.ndarray) -> float:
+    assert a is not None
+    return float(np.degrees(np.arccos(np.clip(a @ b, -1, 1))))
+
+
+@pytest.mark.parametrize("share", [1.0, 0.72])
+def test_a_stem_keypoint_is_lifted_onto_its_own_depth(share):
+    """Stem only: exact keypoints give the axis whether the stem lies on the sphere or deeper, in a stem cavity."""
     rng = np.random.default_rng(1)
     for _ in range(6):
         # Stem towards the camera (its keypoint faces the camera), base points behind: stem only.
         center = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.4, 0.9)])
         a = _random_axis(rng, center, rng.uniform(20.0, 60.0))
         assert point_visible(center, center + 0.04 * a)
-        kp = sphere_keypoints(K, center, 0.04, a, visibility=(1.0, 0.0, 0.0))
+        kp = sphere_keypoints(K, center, 0.04, a, visibility=(1.0, 0.0, 0.0), stem_radius_share=share)
         depth, mask = scene(center, 0.04)
-        (est,) = estimate_apples(depth, K, [mask], keypoints=kp[None])
+        (est,) = estimate_apples(depth, K, [mask], keypoints=kp[None], stem_radius_share=share)
         assert est.axis_status == "stem_only"
-        assert est.axis is not None
-        assert np.degrees(np.arccos(np.clip(est.axis @ a, -1, 1))) < 0.5
+        assert _angle_deg(est.axis, a) < 0.5
+        assert est.stem_point == pytest.approx(est.center + share * est.radius * a, abs=1e-3)
         assert est.theta == 0.0  # the thesis angle needs the stem and the base
+
+
+def test_a_stem_in_its_cavity_lifted_onto_the_sphere_tilts_towards_the_camera():
+    """The default share is an apple's (its stalk sits in a cavity): the sphere's own would misread such a stem."""
+    rng = np.random.default_rng(2)
+    center = np.array([0.02, -0.03, 0.6])
+    view = center / np.linalg.norm(center)
+    depth, mask = scene(center, 0.04)
+    for _ in range(4):
+        a = _random_axis(rng, center, rng.uniform(5.0, 30.0))
+        kp = sphere_keypoints(K, center, 0.04, a, visibility=(1.0, 0.0, 0.0), stem_radius_share=0.72)
+        (cavity,) = estimate_apples(depth, K, [mask], keypoints=kp[None])  # the default share
+        (surface,) = estimate_apples(depth, K, [mask], keypoints=kp[None], stem_radius_share=1.0)
+        assert _angle_deg(cavity.axis, a) < 0.5
+        assert _angle_deg(surface.axis, a) > 10.0
+        assert surface.axis is not None
+        assert -surface.axis @ view > -a @ view  # lifted too far towards the camera
+
+
+def test_a_stem_radius_share_outside_its_range_is_refused():
+    depth, mask = scene([0.0, 0.0, 0.6], 0.04)
+    for share in (0.0, -0.5, 2.0):
+        with pytest.raises(ConfigError, match="stem_radius_share"):
+            estimate_apples(depth, K, [mask], stem_radius_share=share)
+    kp = sphere_keypoints(K, np.array([0.0, 0.0, 0.6]), 0.04, np.array([0.0, -1.0, 0.0]))
+    with pytest.raises(InputError, match="stem_radius_share"):
+        stem_axis(kp, K, np.array([0.0, 0.0, 0.6]), 0.04, stem_radius_share=0.0)
+
+
+def test_axis_and_theta_from_keypoints():
+    """Keypoints of a sphere (the stem on it, stem_radius_share 1): the axis, theta and the visibility cases."""
+    rng = np.random.default_rng(1)
     for _ in range(6):
         # Axis in the image plane: all three keypoints on the limb, seen as an annotator marks them.
         center = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.4, 0.9)])
         a = _random_axis(rng, center, 0.0)
         kp = sphere_keypoints(K, center, 0.04, a)
         depth, mask = scene(center, 0.04)
-        (est,) = estimate_apples(depth, K, [mask], keypoints=kp[None])
+        (est,) = estimate_apples(depth, K, [mask], keypoints=kp[None], stem_radius_share=1.0)
         assert est.axis_status == "stem_and_base"
         assert est.axis is not None
         assert np.degrees(np.arccos(np.clip(est.axis @ a, -1, 1))) < 3.0
@@ -142,7 +182,7 @@ def test_axis_and_theta_from_keypoints():
     for vis, status in [((1, 1, 1), "stem_and_base"), ((1, 0, 1), "stem_only"), ((0, 1, 1), "base_only"),
                         ((0, 0, 1), "none"), ((0, 0, 0), "none")]:
         kp[:, 2] = vis
-        (est,) = estimate_apples(depth, K, [mask], keypoints=kp[None])
+        (est,) = estimate_apples(depth, K, [mask], keypoints=kp[None], stem_radius_share=1.0)
         assert est.axis_status == status
         assert (est.axis is None) == (status == "none")
         if status != "stem_and_base":
