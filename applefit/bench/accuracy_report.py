@@ -181,9 +181,9 @@ def _ordered(by_range: dict[str, Any]) -> list[str]:
 
 
 def _worse_than_circle(tables: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Distance and visibility bins whose recommended MAE exceeds the thesis circle's (same apples, same masks)."""
+    """Bins of every table whose recommended MAE exceeds the thesis circle's (same apples, same masks)."""
     out = []
-    for table in ("distance", "visible"):
+    for table in ERROR_TABLES:
         for label, cell in tables[table].items():
             rec, circle = cell["methods"]["recommended"]["mae"], cell["methods"]["circle"]["mae"]
             if np.isfinite(rec) and np.isfinite(circle) and rec > circle:
@@ -277,9 +277,8 @@ def _compact_table(cells: dict[str, Any]) -> str:
 def _check_line(rep: dict[str, Any]) -> str:
     worse = rep["worse_than_circle"]
     if not worse:
-        return ("## check: recommended MAE never worse than the thesis circle's in the distance and "
-                "visibility bins")
-    items = ", ".join(f"{w['bin']} ({w['recommended_mae']:.2f} > {w['circle_mae']:.2f})" for w in worse)
+        return "## check: recommended MAE never worse than the thesis circle's in any bin of the tables above"
+    items = ", ".join(f"{w['table']} {w['bin']} ({w['recommended_mae']:.2f} > {w['circle_mae']:.2f})" for w in worse)
     return f"## check: recommended MAE worse than the thesis circle's in {len(worse)} bin(s): {items}"
 
 

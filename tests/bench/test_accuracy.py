@@ -56,9 +56,15 @@ def _check_tables(run: dict[str, Any]) -> None:
     assert counted > 0
     assert run["time_ms"]["estimate_per_apple"]["median"] > 0
     assert sum(run["statuses"].values()) == run["n_measured"]
+    # Every bin of every table is checked against the thesis circle, and only those that are worse are listed.
+    worse_bins = {(w["table"], w["bin"]) for w in run["worse_than_circle"]}
     for worse in run["worse_than_circle"]:
         assert worse["recommended_mae"] > worse["circle_mae"]
-        assert worse["bin"] in DISTANCE_BINS + VISIBLE_BINS
+    for table in ("distance", "shape", "visible", "border"):
+        for label, cell in tables[table].items():
+            rec, circle = cell["methods"]["recommended"]["mae"], cell["methods"]["circle"]["mae"]
+            worse_here = rec is not None and circle is not None and rec > circle
+            assert ((table, label) in worse_bins) == worse_here
 
 
 def _weighted_bias(run: dict[str, Any], method: str) -> float:
