@@ -53,6 +53,9 @@ class DetectConfig:
     # the pose model's detections matched to the masks; "auto" = "pose" when pose_model names a model
     # of one's own (an ultralytics pose export), else "crop" (the bundled keypoint model).
     keypoints: str = "auto"
+    # Run the keypoint model on each crop and on its mirror image and average the two (the flip test;
+    # applefit.detect.keypoints.KeypointModel): one more crop per apple through the small network.
+    keypoint_flip: bool = True
     # Run the pose model in a second thread while the segmentation model runs (onnxruntime releases
     # the GIL): with a free core a frame costs the slower model, not both; where every core already
     # has work it gains nothing. False: one model after the other.
@@ -101,9 +104,9 @@ class DetectConfig:
     mask_edge_sigma_px: float = 3.0
     # 1-sigma image error of the keypoints as a share of the apple's image radius; replaces
     # geometry.keypoint_sigma_r (0, exact keypoints). The default is the bundled keypoint model's
-    # validation error along one direction (its crop spans 1.5 times the mask's box; model card),
-    # not a value fitted to a bench.
-    keypoint_sigma_r: float = 0.07
+    # validation error along one direction with keypoint_flip (0.07 without it; its crop spans 1.5
+    # times the mask's box; model card), not a value fitted to a bench.
+    keypoint_sigma_r: float = 0.06
     # Images much larger than the model input (applefit.detect.tiles): "auto" cuts an image whose
     # side is over tile_max_scale x the segmentation model's input into the fewest overlapping
     # windows that each are not (a 640x480 or 848x480 frame is never cut: no extra cost), runs the
@@ -215,7 +218,8 @@ class Detector:
             pose = YoloModel(_model_path(cfg.pose_model, BUNDLED_POSE, base), task="pose", imgsz=cfg.imgsz or None,
                              threads=cfg.threads, letterbox=cfg.letterbox)
         elif cfg.use_pose:
-            keypoints = KeypointModel(_model_path(cfg.keypoint_model, BUNDLED_KEYPOINTS, base), threads=cfg.threads)
+            keypoints = KeypointModel(_model_path(cfg.keypoint_model, BUNDLED_KEYPOINTS, base), threads=cfg.threads,
+                                      flip=cfg.keypoint_flip)
         verify = None
         if cfg.verify == "on" or (cfg.verify == "auto" and not cfg.seg_model):
             verify = VerifyModel(_model_path(cfg.verify_model, BUNDLED_VERIFY, base), threads=cfg.threads)

@@ -147,10 +147,22 @@ class CropModel:
 
 
 class KeypointModel(CropModel):
-    """The top-down keypoint network (ONNX): masks of one image -> (N, 3, 3) keypoints u, v, visibility."""
+    """The top-down keypoint network (ONNX): masks of one image -> (N, 3, 3) keypoints u, v, visibility.
+
+    ``flip`` (default True): each crop also runs mirrored left-right (base_left and base_right
+    swap there), in the same batch, and the two readings are averaged: the flip test of top-down
+    pose estimation (Xiao et al., "Simple Baselines for Human Pose Estimation and Tracking", ECCV
+    2018). The network was trained on flipped crops too; the second reading halves the part of its
+    error that does not repeat under the mirror, for one more crop per apple.
+    """
 
     task = "keypoints"
     wrong_task_hint = "; an ultralytics pose model goes in detect.pose_model"
+
+    def __init__(self, path: str | Path, *, threads: int = 0, providers: list[str] | None = None,
+                 flip: bool = True) -> None:
+        super().__init__(path, threads=threads, providers=providers)
+        self.flip = bool(flip)
 
     def predict(self, rgb: np.ndarray, masks: np.ndarray, *, channels: str = "rgb") -> np.ndarray:
         """(N, 3, 3) keypoints of the apples ``masks`` (N, H, W) in ``rgb``: u, v (pixels), visibility in [0, 1]."""
@@ -161,7 +173,14 @@ class KeypointModel(CropModel):
         out = np.zeros((len(windows), 3, 3))
         if not len(windows):
             return out
-        raw = self.run(crops).reshape(len(windows), 3, 3)
+        n = len(windows)
+        if self.flip:
+            both = self.run(np.concatenate([crops, crops[..., ::-1]])).reshape(2 * n, 3, 3)
+            mirrored = both[n:, [0, 2, 1]]  # rows stem, base_left, base_right of the unmirrored crop
+            mirrored[..., 0] = 1.0 - mirrored[..., 0]
+            raw = 0.5 * (both[:n] + mirrored)
+        else:
+            raw = self.run(crops).reshape(n, 3, 3)
         out[..., :2] = to_image(raw[..., :2], windows)
         out[..., 2] = raw[..., 2]
         return out

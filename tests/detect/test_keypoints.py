@@ -67,3 +67,28 @@ def test_the_keypoint_model_checks_its_input() -> None:
     out = model.predict(rgb, _disc(320, 240, 40)[None])
     assert out.shape == (1, 3, 3)
     assert np.all((out[..., 2] >= 0) & (out[..., 2] <= 1))  # visibility probabilities
+
+
+@pytest.mark.skipif(not BUNDLED_MODELS, reason="bundled models absent")
+def test_the_flip_test_averages_the_crop_and_its_mirror_image() -> None:
+    """With ``flip`` the keypoints are the mean of the crop's and its mirror's readings (base points swapped), so a
+    mirrored apple gets exactly the mirrored keypoints."""
+    from applefit.synth import render_frame
+
+    frame = render_frame(200_000)
+    flip, plain = KeypointModel(BUNDLED_KEYPOINTS, threads=1), KeypointModel(BUNDLED_KEYPOINTS, threads=1, flip=False)
+    assert flip.flip
+    assert not plain.flip
+    crops, windows = flip.cut(frame.rgb, frame.masks)
+    assert len(crops) >= 2
+    mirrored = np.ascontiguousarray(crops[..., ::-1])
+    once, twice = plain.keypoints(crops, windows), plain.keypoints(mirrored, windows)
+    # The mirror's reading mapped back: x about the window's centre, base_left <-> base_right.
+    back = twice[:, [0, 2, 1]].copy()
+    back[..., 0] = 2 * windows[:, None, 0] + windows[:, None, 2] - 1.0 - back[..., 0]
+    both = flip.keypoints(crops, windows)
+    np.testing.assert_allclose(both, 0.5 * (once + back), atol=1e-4)
+    assert np.abs(once[..., :2] - back[..., :2]).max() > 0.05  # the two readings differ: the average is not trivial
+    mirrored_both = flip.keypoints(mirrored, windows)[:, [0, 2, 1]]
+    mirrored_both[..., 0] = 2 * windows[:, None, 0] + windows[:, None, 2] - 1.0 - mirrored_both[..., 0]
+    np.testing.assert_allclose(mirrored_both, both, atol=1e-4)
