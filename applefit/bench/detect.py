@@ -189,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = DetectConfig(threads=args.threads, mirrored=args.mirrored)
     seg = YoloModel(seg_paths[0], task="segment", threads=args.threads)
     pose = YoloModel(pose_paths[0], task="pose", threads=args.threads)
-    keypoints = KeypointModel(args.keypoint_model or BUNDLED_KEYPOINTS, threads=args.threads)
+    keypoints = KeypointModel(args.keypoint_model or BUNDLED_KEYPOINTS, threads=args.threads, flip=cfg.keypoint_flip)
     verify_path = _verify_path(args, seg_paths[0])
     verify = VerifyModel(verify_path, threads=args.threads) if verify_path is not None else None
     detector = Detector(seg, keypoint_model=keypoints, verify_model=verify, config=cfg)

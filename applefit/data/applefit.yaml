@@ -75,7 +75,7 @@ detect:
   use_pose: true               # keypoints at all (stem axis); false = masks only
   keypoints: auto              # crop (keypoint model on each apple's crop), pose (pose model), or auto:
                                # pose when pose_model names a model of one's own, else crop
-  keypoint_flip: true          # the keypoint model also reads each crop mirrored and averages the two (flip test)
+  keypoint_flip: false         # true: the keypoint model also reads each crop mirrored and averages the two (flip test; then keypoint_sigma_r 0.06)
   parallel_models: true        # pose model in a second thread while segmentation runs (false: one after the other)
   imgsz: 0                     # input size of dynamic-shape exports (0 = from the model: 576 for the bundled one); fixed exports ignore it
   letterbox: auto              # dynamic exports: auto = smallest stride-aligned rectangle (ultralytics predict), or square
@@ -91,7 +91,7 @@ detect:
   match_near_px: 3             # a keypoint counts as on the mask within this many pixels
   threads: 0                   # onnxruntime threads per model (0 = all cores)
   mask_edge_sigma_px: 3.0      # outline error of model masks, px (replaces geometry.mask_edge_sigma_px for them)
-  keypoint_sigma_r: 0.06       # keypoint error of the models, share of the apple's image radius (replaces geometry.keypoint_sigma_r; 0.07 with keypoint_flip off)
+  keypoint_sigma_r: 0.07       # keypoint error of the models, share of the apple's image radius (replaces geometry.keypoint_sigma_r; 0.06 with keypoint_flip)
   tiles: auto                  # large images: auto = also run on overlapping windows when the image side is over
                                # tile_max_scale x the model input (at 576 px never 640x480, 848x480, 1280x720), off, COLSxROWS
   tile_max_scale: 2.5          # auto: each window shrunk at most this many times to the model input

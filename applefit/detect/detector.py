@@ -55,7 +55,9 @@ class DetectConfig:
     keypoints: str = "auto"
     # Run the keypoint model on each crop and on its mirror image and average the two (the flip test;
     # applefit.detect.keypoints.KeypointModel): one more crop per apple through the small network.
-    keypoint_flip: bool = True
+    # Off by default: it helps on synthetic frames but not on the real frames of `applefit bench real`
+    # (docs/performance.md, "The stem in its cavity"); with it, keypoint_sigma_r 0.06 is its error.
+    keypoint_flip: bool = False
     # Run the pose model in a second thread while the segmentation model runs (onnxruntime releases
     # the GIL): with a free core a frame costs the slower model, not both; where every core already
     # has work it gains nothing. False: one model after the other.
@@ -104,9 +106,9 @@ class DetectConfig:
     mask_edge_sigma_px: float = 3.0
     # 1-sigma image error of the keypoints as a share of the apple's image radius; replaces
     # geometry.keypoint_sigma_r (0, exact keypoints). The default is the bundled keypoint model's
-    # validation error along one direction with keypoint_flip (0.07 without it; its crop spans 1.5
-    # times the mask's box; model card), not a value fitted to a bench.
-    keypoint_sigma_r: float = 0.06
+    # validation error along one direction (0.06 with keypoint_flip; its crop spans 1.5 times the
+    # mask's box; model card), not a value fitted to a bench.
+    keypoint_sigma_r: float = 0.07
     # Images much larger than the model input (applefit.detect.tiles): "auto" cuts an image whose
     # side is over tile_max_scale x the segmentation model's input into the fewest overlapping
     # windows that each are not (a 640x480 or 848x480 frame is never cut: no extra cost), runs the

@@ -149,10 +149,10 @@ class CropModel:
 class KeypointModel(CropModel):
     """The top-down keypoint network (ONNX): masks of one image -> (N, 3, 3) keypoints u, v, visibility.
 
-    ``flip`` (default True): each crop also runs mirrored left-right (base_left and base_right
-    swap there), in the same batch, and the two readings are averaged: the flip test of top-down
-    pose estimation (Xiao et al., "Simple Baselines for Human Pose Estimation and Tracking", ECCV
-    2018). The network was trained on flipped crops too; the second reading halves the part of its
+    ``flip``: each crop also runs mirrored left-right (base_left and base_right swap there), in
+    the same batch, and the two readings are averaged: the flip test of top-down pose estimation
+    (Xiao et al., "Simple Baselines for Human Pose Estimation and Tracking", ECCV 2018). The
+    network was trained on flipped crops too; the second reading averages out the part of its
     error that does not repeat under the mirror, for one more crop per apple.
     """
 
@@ -160,7 +160,7 @@ class KeypointModel(CropModel):
     wrong_task_hint = "; an ultralytics pose model goes in detect.pose_model"
 
     def __init__(self, path: str | Path, *, threads: int = 0, providers: list[str] | None = None,
-                 flip: bool = True) -> None:
+                 flip: bool = False) -> None:
         super().__init__(path, threads=threads, providers=providers)
         self.flip = bool(flip)
 

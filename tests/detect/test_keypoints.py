@@ -76,7 +76,7 @@ def test_the_flip_test_averages_the_crop_and_its_mirror_image() -> None:
     from applefit.synth import render_frame
 
     frame = render_frame(200_000)
-    flip, plain = KeypointModel(BUNDLED_KEYPOINTS, threads=1), KeypointModel(BUNDLED_KEYPOINTS, threads=1, flip=False)
+    flip, plain = KeypointModel(BUNDLED_KEYPOINTS, threads=1, flip=True), KeypointModel(BUNDLED_KEYPOINTS, threads=1)
     assert flip.flip
     assert not plain.flip
     crops, windows = flip.cut(frame.rgb, frame.masks)
