@@ -29,6 +29,8 @@ geometry:
   depth_focal_px: 424.0
   noise_correlation_px: 50.0   # pixels per independent depth sample (for honest sigmas)
   mask_edge_sigma_px: 0.5      # 1-sigma error of the mask outline, pixels
+  exact_mask_max_scatter_px: 0.35  # a mask declared exact whose colour edges scatter more than this about its outline (robust 1-sigma, px) is measured as approximate; 0 = off
+  contradicted_mask_sigma_px: 3.0  # ... with this outline sigma, px (the bundled detector's)
   keypoint_sigma_r: 0.0        # 1-sigma keypoint error, share of the apple's image radius (0: exact; lifted onto the sphere by ray)
   stem_radius_share: 0.72      # stem keypoint's distance from the centre / radius (stem cavity; YCB 013 real-apple scan; 1.0 = sphere)
   refine_outline: true         # move the outline onto the colour edge; label occlusion boundaries by depth

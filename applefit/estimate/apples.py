@@ -9,6 +9,7 @@ circle) by their expected variances (:func:`~applefit.estimate.fusion.recommend`
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -105,21 +106,29 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
     out.circle_center, out.circle_radius = thesis.center, thesis.radius_m
 
     rgb_c = None if rgb is None else rgb[y0:y1, x0:x1]
-    # A detector's mask (less precise than a colour edge), not an exact one: only such a mask is
-    # re-cut or cut free of a neighbour.
-    approximate = cfg.mask_edge_sigma_px > EDGE_SIGMA_PX
+    notes: list[str] = []
 
     def outline_of(apple: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray,
                                                tuple[float, float, float]]:
         """Outline points (image px), silhouette labels, the apple's own pixels, (circle, caliper, fit) edge px."""
+        nonlocal cfg
         # Boundary pixel centres: the extremes reach the true outline, a fit through all of them
         # lies half a pixel inside it.
         pixel_centres = (cfg.circle_edge_px, cfg.caliper_edge_px, PIXEL_CENTRE_INSET_PX)
         if not cfg.refine_outline:
             return mask_outline(apple) + np.array([x0, y0], np.float32), None, apple, pixel_centres
+        # A mask declared exact is checked against its colour edges: a hand-drawn one, or a
+        # detector's passed without its sigma, would otherwise be read to its last bump.
         refined = refine_outline(apple, rgb=rgb_c, depth_m=depth_c, search_px=cfg.refine_search_px,
                                  mask_sigma_px=cfg.mask_edge_sigma_px, smooth_px=cfg.outline_smooth_px,
+                                 exact_max_scatter_px=cfg.exact_mask_max_scatter_px,
+                                 contradicted_sigma_px=cfg.contradicted_mask_sigma_px,
                                  origin_px=(x0, y0), image_shape=k.shape)
+        if refined.mask_sigma_px != cfg.mask_edge_sigma_px and refined.scatter is not None:
+            # Measured from here on (the fusion's sigmas, the cuts) as the approximate mask it is.
+            cfg = dataclasses.replace(cfg, mask_edge_sigma_px=refined.mask_sigma_px)
+            notes.append(f"mask declared exact, but its colour edges scatter {refined.scatter.spread_px:.1f} px "
+                         f"about its outline: measured as an approximate mask ({cfg.mask_edge_sigma_px:g} px)")
         out.silhouette_share = refined.silhouette_share
         labels = refined.silhouette if cfg.occlusion_aware else None
         if refined.refined:
@@ -133,6 +142,9 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         return (refined.points_px - 0.5 * refined.normals).astype(np.float32), labels, apple, pixel_centres
 
     outline, silhouette, region, (circle_edge_px, caliper_edge_px, fit_edge_px) = outline_of(crop)
+    # A detector's mask (less precise than a colour edge), not an exact one: only such a mask is
+    # re-cut or cut free of a neighbour.
+    approximate = cfg.mask_edge_sigma_px > EDGE_SIGMA_PX
     if rgb_c is not None and cfg.grabcut_band_px > 0 and approximate and out.outline_shift_px < 0.0:
         # The colour edges say the detector's mask is too wide: cut it anew on the colour image and
         # refine the cut. A mask found too narrow is left to the refinement, which grows it (GrabCut
@@ -198,7 +210,6 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
             out.disagreement_m = sphere.radius - thesis.radius_m
         out.sphere_status = sphere.status
 
-    notes: list[str] = []
     if cfg.leak_cut and approximate and sphere is not None and sphere.status == SphereStatus.OK:
         # A detector's mask drawn over a neighbour too: outline only the part on this apple's sphere
         # (the fit's consensus). Beyond a share of the radius or the depth noise, whichever is larger.

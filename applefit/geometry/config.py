@@ -60,6 +60,13 @@ class GeometryConfig:
     noise_correlation_px: float = 50.0
     # 1-sigma error of a mask's boundary in pixels (segmentation + rasterisation).
     mask_edge_sigma_px: float = 0.5
+    # A mask declared exact (mask_edge_sigma_px <= 0.5) is checked against the colour image: where
+    # its colour edges scatter about its outline by more than this many pixels (robust 1-sigma, on
+    # at least 30 % of the outline with a clear edge; applefit.geometry.outline.edge_scatter), it is
+    # measured as an approximate mask whose outline sigma is contradicted_mask_sigma_px (a
+    # hand-drawn mask, or a detector's, declared exact). 0 = take the declaration as it is.
+    exact_mask_max_scatter_px: float = 0.35
+    contradicted_mask_sigma_px: float = 3.0
     # Move the mask's outline onto the colour edge of the full-resolution image (when the colour
     # image is given) and label occlusion boundaries by depth (applefit.geometry.outline); search
     # this far along each outline normal.
@@ -151,6 +158,12 @@ class GeometryConfig:
             raise ConfigError(f"geometry stem_radius_share must be in (0, 1.5], got {self.stem_radius_share}")
         if self.edge_erode_px < 0 or self.border_margin_px < 0 or self.mask_edge_sigma_px < 0:
             raise ConfigError("geometry edge_erode_px, border_margin_px and mask_edge_sigma_px must be >= 0")
+        if self.exact_mask_max_scatter_px < 0:
+            raise ConfigError(f"geometry exact_mask_max_scatter_px must be >= 0 (0 = off), "
+                              f"got {self.exact_mask_max_scatter_px}")
+        if not self.contradicted_mask_sigma_px > 0.5:
+            raise ConfigError(f"geometry contradicted_mask_sigma_px must be > 0.5 (an exact mask's), "
+                              f"got {self.contradicted_mask_sigma_px}")
         if not 0 <= self.caliper_min_gain <= self.caliper_max_gain:
             raise ConfigError(f"geometry caliper gains need 0 <= caliper_min_gain <= caliper_max_gain, "
                               f"got {self.caliper_min_gain}, {self.caliper_max_gain}")

@@ -37,6 +37,11 @@ EDGE_SIGMA_PX = 0.5
 #: A detector's mask keeps its blobs of at least this share of the largest one's size: smaller ones
 #: are mostly islands on a neighbouring apple, larger ones mostly the apple seen through a gap.
 DETECTOR_BLOB_SHARE = 0.1
+#: The refinement trusts the colour image's verdict on a whole outline (its typical shift, the check
+#: of a mask declared exact) only where at least this share of the outline shows a clear edge.
+MIN_EDGE_SUPPORT = 0.3
+#: :func:`edge_scatter` reads the colour edges' offsets averaged over this many outline points (about a pixel apart).
+SCATTER_WINDOW = 5
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -54,6 +59,19 @@ def _empty1() -> FloatArray:
 
 def _empty_bool() -> BoolArray:
     return np.zeros(0, dtype=bool)
+
+
+@dataclass(frozen=True, slots=True)
+class EdgeScatter:
+    """Where the colour image's edges lie about a mask's outline (:func:`edge_scatter`), pixels along its normals."""
+
+    #: Median offset of the edges from the outline (positive: outside it, the mask too small).
+    median_px: float
+    #: Robust 1-sigma of the offsets about their median (1.4826 times their median absolute deviation),
+    #: each offset averaged over :data:`SCATTER_WINDOW` neighbours along the outline first.
+    spread_px: float
+    #: Share of the outline where the image shows a clear edge (the offsets' points).
+    support: float
 
 
 @dataclass(slots=True)
@@ -78,6 +96,11 @@ class Outline:
     refined: bool = False
     #: The circle (u, v, r) pixels through the silhouette points, when one was found.
     circle_px: FloatArray | None = None
+    #: The mask's outline sigma the refinement used, pixels: the declared one, or the contradicted
+    #: one where the colour edges refuted a declared exact mask (``scatter`` then says by how much).
+    mask_sigma_px: float = EDGE_SIGMA_PX
+    #: The colour edges' scatter about a mask declared exact, where it was checked (None: not checked, or no verdict).
+    scatter: EdgeScatter | None = None
 
     def __len__(self) -> int:
         return len(self.points_px)
@@ -195,6 +218,7 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
                    depth_m: FloatArray | None = None, search_px: float = 4.0, step_px: float = 0.25,
                    min_separation: float = 1.0, min_step: float = 0.5, occlusion_margin_m: float = 0.02,
                    mask_sigma_px: float = 3.0, edge_sigma_px: float = EDGE_SIGMA_PX,
+                   exact_max_scatter_px: float = 0.0, contradicted_sigma_px: float = 3.0,
                    border_px: float = 1.0, smooth_points: int = 13, inside_share: float = 0.15,
                    smooth_px: int = 13, image_shape: tuple[int, int] | None = None,
                    origin_px: tuple[float, float] = (0.0, 0.0)) -> Outline:
@@ -210,21 +234,42 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
     separated by at least ``min_separation`` (Fisher's d'); otherwise it stays on the mask.
     An approximate mask's outline is then smoothed along it over ``smooth_px`` points (about a
     pixel apart; :func:`smooth_outline`; 0 leaves it as it is).
+
+    With ``exact_max_scatter_px`` > 0, a mask declared exact (``mask_sigma_px`` <= ``edge_sigma_px``)
+    whose colour edges scatter about it by more (:func:`edge_scatter`) is refined as an approximate
+    mask of ``contradicted_sigma_px``; the returned ``mask_sigma_px`` and ``scatter`` say so.
     """
     approximate = mask_sigma_px > edge_sigma_px
     # Specks around an approximate mask are the detector's noise; an exact mask's pieces are the apple.
     points, normals, blob = mask_boundary(mask, min_blob_share=DETECTOR_BLOB_SHARE if approximate else 0.0)
     out = Outline(points_px=points, normals=normals, blob=blob, shift_px=np.zeros(len(points)),
-                  supported=np.zeros(len(points), dtype=bool), silhouette=np.ones(len(points), dtype=bool))
+                  supported=np.zeros(len(points), dtype=bool), silhouette=np.ones(len(points), dtype=bool),
+                  mask_sigma_px=mask_sigma_px)
     if len(points) == 0:
         return out
+    edges: tuple[FloatArray, BoolArray] | None = None
+    if rgb is not None and not approximate and exact_max_scatter_px > 0:
+        edges = _colour_edges(points, normals, mask, rgb, search_px=search_px, step_px=step_px,
+                              min_separation=min_separation, min_step=min_step)
+        out.scatter = None if edges is None else _scatter(*edges, blob)
+        if out.scatter is not None and out.scatter.spread_px > exact_max_scatter_px:
+            approximate, mask_sigma_px = True, contradicted_sigma_px
+            out.mask_sigma_px = mask_sigma_px
+            if blob[-1] > 0:  # pieces: the specks among them are left out now, as from any approximate mask
+                out.points_px, out.normals, out.blob = mask_boundary(mask, min_blob_share=DETECTOR_BLOB_SHARE)
+                k = len(out.points_px)
+                out.shift_px, out.supported, out.silhouette = np.zeros(k), np.zeros(k, bool), np.ones(k, bool)
+                edges = None
     if rgb is not None and approximate:
         # The mask's own outline is a measurement too: refine only a mask less precise than the
         # colour edge, search within three of its sigmas, weight the two by their variances.
         reach = min(search_px, 3.0 * mask_sigma_px + 1.0)
-        weight = mask_sigma_px**2 / (mask_sigma_px**2 + edge_sigma_px**2)
-        _refine_on_colour(out, mask, rgb, search_px=reach, step_px=step_px, min_separation=min_separation,
-                          min_step=min_step, smooth_points=smooth_points, weight=weight)
+        if edges is None or reach != search_px:
+            edges = _colour_edges(out.points_px, out.normals, mask, rgb, search_px=reach, step_px=step_px,
+                                  min_separation=min_separation, min_step=min_step)
+        if edges is not None:
+            weight = mask_sigma_px**2 / (mask_sigma_px**2 + edge_sigma_px**2)
+            _refine_on_colour(out, *edges, smooth_points=smooth_points, weight=weight)
     if depth_m is not None:
         _label_by_depth(out, depth_m, margin_m=occlusion_margin_m)
     _label_by_circle(out, inside_share=inside_share)
@@ -241,9 +286,29 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
     return out
 
 
-def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uint8], *, search_px: float,
-                      step_px: float, min_separation: float, min_step: float, smooth_points: int,
+def _refine_on_colour(out: Outline, edge: FloatArray, supported: BoolArray, *, smooth_points: int,
                       weight: float) -> None:
+    """Move ``out``'s points onto their colour edges (:func:`_colour_edges`), weighted against the mask."""
+    # Where the image shows no edge, a point takes the typical shift of those where it does (a
+    # mask's error is largely common to its whole outline: coarse prototypes, a wide decoder).
+    fallback = (_median(edge[supported]) if np.count_nonzero(supported) / len(supported) >= MIN_EDGE_SUPPORT
+                else 0.0)
+    # The outline is smooth at the scale of a few pixels while each point's edge is noisy, and the
+    # sizing reads extremes of the outline, which noise would push outwards: smooth along it.
+    raw = np.where(supported, edge, fallback)
+    shifts = [_smooth_closed(raw[run], window=smooth_points) for run in blob_runs(out.blob)]
+    out.shift_px = weight * np.concatenate(shifts)
+    out.supported = supported
+    out.points_px = out.points_px + out.shift_px[:, None] * out.normals
+    out.refined = True
+
+
+def _colour_edges(points: FloatArray, normals: FloatArray, mask: NDArray[np.bool_], rgb: NDArray[np.uint8], *,
+                  search_px: float, step_px: float, min_separation: float,
+                  min_step: float) -> tuple[FloatArray, BoolArray] | None:
+    """The colour edge along each outline normal: its offset from the point (px, positive outwards) and
+    whether the image shows a clear step there; None when the apple's and the surroundings' colours
+    are not separated by ``min_separation`` (Fisher's d')."""
     reach = int(math.ceil(search_px))
     # Distances to the other side (L2, 5x5 mask): thresholds give discs of any radius for the price
     # of two transforms, where dilating by a large disc costs its area.
@@ -257,10 +322,10 @@ def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uin
     outer = (gap > reach + 1) & (gap <= reach + 5)
     fisher = fisher_projection(rgb, inner, outer)
     if fisher is None or fisher[1] < min_separation:
-        return
+        return None
     proj = fisher[0]
     offsets = np.arange(-search_px - 2.0, search_px + 2.0 + 1e-9, step_px)
-    prof = _sample(proj, out.points_px, out.normals, offsets).astype(np.float64)  # (K, S): ~1 inside, ~0 outside
+    prof = _sample(proj, points, normals, offsets).astype(np.float64)  # (K, S): ~1 inside, ~0 outside
     # The edge: the steepest descent of the profile (the midpoint of a blurred step), within the search.
     window = np.flatnonzero(np.abs(offsets) <= search_px)  # never the first or last sample
     lo, hi = int(window[0]), int(window[-1])
@@ -281,17 +346,43 @@ def _refine_on_colour(out: Outline, mask: NDArray[np.bool_], rgb: NDArray[np.uin
     inside = flat_prof.take(at - np.minimum(j, two))  # 2 px inwards, or the first sample
     outside = flat_prof.take(at + np.minimum(len(offsets) - 1 - j, two))
     supported = (inside - outside >= min_step) & (inside > 0.5) & (outside < 0.5)
-    # Where the image shows no edge, a point takes the typical shift of those where it does (a
-    # mask's error is largely common to its whole outline: coarse prototypes, a wide decoder).
-    fallback = _median(edge[supported]) if np.count_nonzero(supported) / len(supported) >= 0.3 else 0.0
-    # The outline is smooth at the scale of a few pixels while each point's edge is noisy, and the
-    # sizing reads extremes of the outline, which noise would push outwards: smooth along it.
-    raw = np.where(supported, edge, fallback)
-    shifts = [_smooth_closed(raw[run], window=smooth_points) for run in blob_runs(out.blob)]
-    out.shift_px = weight * np.concatenate(shifts)
-    out.supported = supported
-    out.points_px = out.points_px + out.shift_px[:, None] * out.normals
-    out.refined = True
+    return edge, supported
+
+
+def edge_scatter(mask: NDArray[np.bool_], rgb: NDArray[np.uint8], *, search_px: float = 4.0,
+                 step_px: float = 0.25, min_separation: float = 1.0, min_step: float = 0.5) -> EdgeScatter | None:
+    """How far the colour edges within ``search_px`` of ``mask``'s outline lie from it (crops of one window).
+
+    The check of a mask declared exact (:func:`refine_outline` runs it with
+    ``exact_max_scatter_px``): an exact mask's outline lies on its colour edges, a hand-drawn or a
+    detector's outline wanders about them. None where the image cannot tell (the colours are not
+    separated, or less than :data:`MIN_EDGE_SUPPORT` of the outline shows a clear edge). Options
+    as for :func:`refine_outline`.
+    """
+    points, normals, blob = mask_boundary(mask, min_blob_share=0.0)
+    if len(points) == 0:
+        return None
+    edges = _colour_edges(points, normals, mask, rgb, search_px=search_px, step_px=step_px,
+                          min_separation=min_separation, min_step=min_step)
+    return None if edges is None else _scatter(*edges, blob)
+
+
+def _scatter(edge: FloatArray, supported: BoolArray, blob: NDArray[np.int64]) -> EdgeScatter | None:
+    from scipy.ndimage import uniform_filter1d  # imported here: see _savgol_weights
+
+    support = np.count_nonzero(supported) / len(supported)
+    if support < MIN_EDGE_SUPPORT:
+        return None
+    median = _median(edge[supported])
+    # An outline's error runs smoothly along it (a hand's stroke, a detector's prototype cells), the
+    # edge's own localisation noise does not: the spread is read after a running mean along the outline.
+    along = np.where(supported, edge, median)
+    for run in blob_runs(blob):
+        if run.stop - run.start >= 2 * SCATTER_WINDOW:
+            along[run] = uniform_filter1d(along[run], SCATTER_WINDOW, mode="wrap")
+    offsets = along[supported]
+    centre = _median(offsets)
+    return EdgeScatter(median_px=median, spread_px=1.4826 * _median(np.abs(offsets - centre)), support=float(support))
 
 
 def smooth_outline(points_px: FloatArray, blob: NDArray[np.int64], *, window: int) -> FloatArray:

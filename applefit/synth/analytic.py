@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from applefit.camera import CameraIntrinsics
@@ -129,3 +130,22 @@ def sphere_photo(intrinsics: CameraIntrinsics, center: np.ndarray, radius_m: flo
     depth[sphere] = sphere_depth(k, c, radius_m)[sphere]
     depth[leaf] = occluder_depth_m
     return np.clip(np.round(rgb), 0, 255).astype(np.uint8), depth, visible, silhouette
+
+
+def hand_drawn_mask(intrinsics: CameraIntrinsics, center: np.ndarray, radius_m: float, *,
+                    rng: np.random.Generator, vertices: int = 24, jitter_px: float = 1.0) -> np.ndarray:
+    """The sphere's silhouette as a person outlines it: a polygon through ``vertices`` clicks at random
+    angles on the silhouette's edge, each off along the radius by ``jitter_px`` (1-sigma). (H, W) bool.
+
+    Near the optical axis the silhouette is a circle of radius f R / sqrt(|c|^2 - R^2) pixels.
+    """
+    c = np.asarray(center, float)
+    u0, v0 = intrinsics.project(c)
+    r_px = intrinsics.fx * radius_m / math.sqrt(float(c @ c) - radius_m**2)
+    angles = np.sort(rng.uniform(0.0, 2.0 * math.pi, vertices))
+    # The clicks lie on the edge, half a pixel beyond the outermost pixel centres.
+    r = r_px + 0.5 + rng.normal(0.0, jitter_px, vertices)
+    polygon = np.stack([u0 + r * np.cos(angles), v0 + r * np.sin(angles)], axis=1)
+    mask = np.zeros((intrinsics.height, intrinsics.width), np.uint8)
+    cv2.fillPoly(mask, [np.round(polygon * 16.0).astype(np.int32)], 1, shift=4)  # 4 fractional bits
+    return mask > 0

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from applefit.bench import akfruit
-from applefit.bench.real import AZURE_KINECT_NOISE, measure_hand, noise_setting, sphere_config
+from applefit.bench.real import AZURE_KINECT_NOISE, SourceResult, measure_hand, noise_setting, sphere_config
 from applefit.cli import main
 from applefit.errors import InputError
 from applefit.geometry.config import GeometryConfig
@@ -284,14 +284,40 @@ def _bench_json(tmp_path: Path, *args: str) -> dict[str, Any]:
 
 @needs_data
 def test_hand_masks_taken_as_exact_do_not_read_the_degraded_colour(tmp_path: Path) -> None:
-    """--colour reaches the frames; an exact mask is not refined, so the hand masks' sizes stay as they were."""
-    plain = _bench_json(tmp_path, "--source", "hand")
-    blurred = _bench_json(tmp_path, "--source", "hand", "--colour", "blur9")
+    """--colour reaches the frames; an exact mask, the check of its declaration off, is not refined, so
+    the hand masks' sizes stay as they were."""
+    trusted = tmp_path / "trusted.yaml"
+    trusted.write_text("geometry: {exact_mask_max_scatter_px: 0.0}\n")
+    plain = _bench_json(tmp_path, "--source", "hand", "--config", str(trusted))
+    blurred = _bench_json(tmp_path, "--source", "hand", "--colour", "blur9", "--config", str(trusted))
     assert plain["colour"] is None
     assert blurred["colour"] == "blur9"
     sizes = [{k: v for k, v in run["sources"]["hand"].items() if k != "time_s"}
              for run in (plain, blurred)]
     assert sizes[1] == sizes[0]
+
+
+@needs_data
+def test_hand_drawn_masks_are_found_approximate_and_measured_as_such(frames: list[akfruit.AkFruitFrame]) -> None:
+    """The hand masks come declared exact (the geometry's default). Their colour edges scatter about their
+    outlines as a detector's do, so most are measured as approximate masks, and better than with the
+    declaration trusted (the bound is the trusted reading, not a measured value)."""
+    results = {}
+    for limit in (0.0, GeometryConfig().exact_mask_max_scatter_px):
+        cfg, _ = noise_setting(GeometryConfig(exact_mask_max_scatter_px=limit), "azure-kinect")
+        results[limit] = measure_hand(frames, cfg)
+    checked, trusted = results[GeometryConfig().exact_mask_max_scatter_px], results[0.0]
+    def reasons(result: SourceResult) -> list[str]:
+        return [v.est.method_reason for v in result.apples if v.est is not None]
+
+    assert len(reasons(checked)) == len(checked.apples)
+    assert sum("mask declared exact, but" in r for r in reasons(checked)) >= 0.8 * len(checked.apples)
+    assert not [r for r in reasons(trusted) if "declared exact" in r]
+
+    def mae(result: SourceResult) -> float:
+        return float(np.nanmean(np.abs([v.error_mm("radius") for v in result.apples])))
+
+    assert mae(checked) < mae(trusted)
 
 
 def test_an_unknown_colour_degradation_is_refused_before_loading(tmp_path: Path) -> None:

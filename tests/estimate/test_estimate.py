@@ -569,3 +569,32 @@ def test_an_apple_cut_beyond_its_middle_by_the_image_border_is_sized_by_its_arc_
     assert 2000 * (patch.circle_pc_radius - radius) < -5.0
     assert 1000 * arc.radius_sigma < 3.0 < 1000 * patch.radius_sigma
     assert 2000 * abs(arc.radius - radius) <= 0.5
+
+
+def test_a_hand_drawn_mask_declared_exact_is_measured_as_the_approximate_mask_it_is() -> None:
+    """An 80 mm apple at 0.6 m outlined by hand (polygons of 24 clicks, each 1 px off) and passed as exact,
+    the default: its colour edges contradict the declaration, so the outline is refined and read without
+    its extremes, and the circle comes out nearer the truth than when the declaration is trusted. The
+    sphere's own mask passes the check and measures exactly as without it."""
+    from applefit.synth.analytic import hand_drawn_mask, sphere_photo
+
+    center, radius = np.array([0.031, -0.017, 0.6]), 0.04
+    rgb, depth, visible, _ = sphere_photo(K, center, radius)
+    checked, trusted = [], []
+    for seed in range(4):
+        drawn = hand_drawn_mask(K, center, radius, rng=np.random.default_rng(seed))
+        (est,) = estimate_apples(depth, K, [drawn], rgb=rgb)
+        (raw,) = estimate_apples(depth, K, [drawn], rgb=rgb, exact_mask_max_scatter_px=0.0)
+        assert "mask declared exact, but its colour edges scatter" in est.method_reason
+        assert "declared exact" not in raw.method_reason
+        checked.append(2000 * abs(est.circle_pc_radius - radius))
+        trusted.append(2000 * abs(raw.circle_pc_radius - radius))
+    assert max(checked) < 2.0
+    assert np.mean(checked) < 0.6 * np.mean(trusted)
+    (exact,) = estimate_apples(depth, K, [visible], rgb=rgb)
+    (unchecked,) = estimate_apples(depth, K, [visible], rgb=rgb, exact_mask_max_scatter_px=0.0)
+    assert "declared exact" not in exact.method_reason
+    assert exact.radius == unchecked.radius
+    assert exact.circle_pc_radius == unchecked.circle_pc_radius
+    with pytest.raises(ConfigError, match="contradicted_mask_sigma_px"):
+        estimate_apples(depth, K, [visible], rgb=rgb, contradicted_mask_sigma_px=0.5)

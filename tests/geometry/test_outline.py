@@ -11,9 +11,9 @@ import pytest
 import applefit.geometry.outline as outline_module
 from applefit.camera import D435_640x480 as K
 from applefit.geometry.circle2d import CircleModel, circle_from_3_points, fit_circle
-from applefit.geometry.outline import blob_runs, mask_boundary, refine_outline, smooth_outline
+from applefit.geometry.outline import blob_runs, edge_scatter, mask_boundary, refine_outline, smooth_outline
 from applefit.geometry.ransac import ransac
-from applefit.synth.analytic import sphere_photo
+from applefit.synth.analytic import hand_drawn_mask, sphere_photo
 
 CENTER = np.array([0.031, -0.017, 0.6])
 RADIUS = 0.04
@@ -227,3 +227,44 @@ def test_refinement_takes_images_in_any_memory_layout(photo) -> None:
                              depth_m=np.asfortranarray(depth[rows, cols]), origin_px=origin, mask_sigma_px=3.0)
     np.testing.assert_array_equal(f_order.points_px, c_order.points_px)
     np.testing.assert_array_equal(f_order.silhouette, c_order.silhouette)
+
+
+def test_an_exact_masks_colour_edges_lie_on_its_outline_and_a_hand_drawn_ones_scatter(photo) -> None:
+    """The check of a mask declared exact: the anti-aliased sphere's own mask against polygons clicked
+    around it (24 vertices, 1 px off each), as a person outlines an apple."""
+    rgb, _, visible, _ = photo
+    rows, cols, _ = _crop(visible)
+    exact = edge_scatter(visible[rows, cols], rgb[rows, cols])
+    assert exact is not None
+    assert exact.support > 0.9
+    assert exact.spread_px < 0.2
+    assert abs(exact.median_px) < 0.3
+    for seed in range(3):
+        drawn = hand_drawn_mask(K, CENTER, RADIUS, rng=np.random.default_rng(seed))
+        scatter = edge_scatter(drawn[rows, cols], rgb[rows, cols])
+        assert scatter is not None
+        assert scatter.spread_px > 0.6, seed
+    # No colour contrast, no verdict.
+    flat = np.full_like(rgb, 128)
+    assert edge_scatter(visible[rows, cols], flat[rows, cols]) is None
+
+
+def test_a_mask_declared_exact_is_refined_only_where_its_colour_edges_refute_it(photo) -> None:
+    rgb, _, visible, _ = photo
+    rows, cols, origin = _crop(visible)
+    kept = refine_outline(visible[rows, cols], rgb=rgb[rows, cols], origin_px=origin, mask_sigma_px=0.5,
+                          exact_max_scatter_px=0.35)
+    assert kept.scatter is not None and kept.scatter.spread_px < 0.35
+    assert not kept.refined
+    assert kept.mask_sigma_px == 0.5
+    drawn = hand_drawn_mask(K, CENTER, RADIUS, rng=np.random.default_rng(0))
+    before, _, _ = mask_boundary(drawn[rows, cols])
+    refuted = refine_outline(drawn[rows, cols], rgb=rgb[rows, cols], origin_px=origin, mask_sigma_px=0.5,
+                             exact_max_scatter_px=0.35, contradicted_sigma_px=3.0)
+    assert refuted.scatter is not None and refuted.scatter.spread_px > 0.35
+    assert refuted.refined
+    assert refuted.mask_sigma_px == 3.0
+    # Moved onto the edge: nearer the true outline than the hand's polygon.
+    assert _distance_to_truth(refuted.points_px).mean() < 0.5 * _distance_to_truth(before + np.array(origin)).mean()
+    trusted = refine_outline(drawn[rows, cols], rgb=rgb[rows, cols], origin_px=origin, mask_sigma_px=0.5)
+    assert trusted.scatter is None and not trusted.refined
