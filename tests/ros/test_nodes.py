@@ -52,7 +52,8 @@ def bag(tmp_path_factory):
     return path, info
 
 
-def test_player_estimator_receiver_on_a_synthetic_bag(bag, tmp_path):
+@pytest.mark.parametrize("pipelined", [True, False], ids=["two stages", "one stage"])
+def test_player_estimator_receiver_on_a_synthetic_bag(bag, tmp_path, pipelined):
     env = ros_env(0)
     csv = tmp_path / "received.csv"
     logs = {n: tmp_path / f"{n}.log" for n in ("rx", "est", "play")}
@@ -60,7 +61,7 @@ def test_player_estimator_receiver_on_a_synthetic_bag(bag, tmp_path):
     rx = start("applefit_ros.apple_receiver", {"csv_path": csv, "idle_exit_s": 8.0, "latency_csv": latency_csv},
                env, logs["rx"])
     est = start("applefit_ros.apple_estimator", {"masks": "gt", "qos_reliability": "reliable", "queue_size": 30,
-                                          "stats_period_s": 1.0}, env, logs["est"])
+                                          "stats_period_s": 1.0, "pipelined": pipelined}, env, logs["est"])
     try:
         assert wait_for_graph(env, "/apple_estimator/apples_json", publishers=1, subscribers=1), logs["est"].read_text()
         play = start("applefit_ros.bag_player", {"bag": bag[0], "wait_for_subscribers": 1, "wait_timeout_s": 20.0,
@@ -106,6 +107,11 @@ def test_player_estimator_receiver_on_a_synthetic_bag(bag, tmp_path):
     parts = timing["decode_ms"] + timing["detection_ms"] + timing["geometry_ms"] + timing["tracking_ms"]
     assert np.allclose(parts, timing["processing_ms"], atol=0.3)
     assert np.all(timing["geometry_ms"] > 0)
+    # Two stages: the wait of each detected frame for the measuring one is its own figure.
+    if pipelined:
+        assert np.all(timing["handoff_ms"] >= 0)
+    else:
+        assert not np.any(np.isfinite(timing["handoff_ms"]))
 
 
 def test_incompatible_qos_is_reported_and_bad_messages_do_not_kill_the_node(bag, tmp_path):

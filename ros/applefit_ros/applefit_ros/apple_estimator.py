@@ -5,7 +5,7 @@
 Subscribes to color, aligned depth and camera_info; pairs color and depth with the
 approximate-time synchroniser shared with the bag reader; measures each pair
 (detection pipeline, or ``masks:=gt`` for a synthetic bag's ground truth) in a
-worker thread; tracks apple IDs; publishes
+worker thread (detection, then geometry and tracking in a second one: ``pipelined``); tracks apple IDs; publishes
 
 - ``~/markers`` visualization_msgs/MarkerArray: sphere of the estimated diameter, arrow
   along the 3D axis (thesis colours), text ID; DELETEALL first and a lifetime;
@@ -41,7 +41,7 @@ import sys
 import threading
 import time
 from collections import OrderedDict, deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -97,6 +97,10 @@ DEFAULTS: dict[str, Any] = {
     # frame interval, it takes the next frame instead (due sooner than the wait it saves): fresher
     # results when processing is behind the camera. false = always the waiting one.
     "prefer_fresh": True,
+    # Two stages, each in its own thread: the next frame's detection (onnxruntime, which releases the
+    # GIL) runs while this frame is measured (geometry and tracking), so a result comes every
+    # max(detection, geometry) rather than every detection + geometry. false = one stage.
+    "pipelined": True,
     "marker_lifetime_s": 0.5,
     "publish_debug_image": True,
     "gt_wait_s": 5.0,                  # in masks:=gt, how long a frame waits for its ground truth
@@ -257,8 +261,16 @@ class AppleEstimator(Node):
             log.info("applefit_msgs not importable: ~/apples (AppleArray) not published; "
                      "~/apples_json carries the same data")
         self._stop = threading.Event()
+        # Detected frames on their way to the measuring stage: one at most, so detection runs no
+        # further ahead than the frame after the one being measured (the input queue drops the rest).
+        self._detected: queue.Queue[tuple[Job, FrameLike, Any]] = queue.Queue(maxsize=1)
         self.worker = threading.Thread(target=self._work, name="apple_estimator_worker", daemon=True)
-        self.worker.start()
+        self.threads = [self.worker]
+        if self.p["pipelined"]:
+            self.threads.append(threading.Thread(target=self._measure_work, name="apple_estimator_measure",
+                                                 daemon=True))
+        for thread in self.threads:
+            thread.start()
         self.stats_timer = self.create_timer(float(self.p["stats_period_s"]), self._log_stats)
         if float(self.p["diagnostics_period_s"]) > 0:
             self.diagnostics_timer = self.create_timer(float(self.p["diagnostics_period_s"]),
@@ -389,23 +401,51 @@ class AppleEstimator(Node):
     # -- worker thread ------------------------------------------------------------------------------
 
     def _work(self) -> None:
+        """The first stage: the next frame off the input queue, decoded and detected."""
         while not self._stop.is_set():
             try:
                 job = self.queue.get(timeout=0.1)
             except queue.Empty:
                 continue
-            try:
+            with self._guarded():
                 if self.p["prefer_fresh"] and self.queue.maxsize == 1:
                     # Only in newest-frame mode: a deeper queue asks for every frame, in order.
                     job = self._fresher(job)
                 job.timing["queue_ms"] = 1000 * (time.monotonic() - job.since)
-                self._process(job)
-            except Exception as exc:  # noqa: BLE001 - one bad frame is counted and logged; the worker goes on
-                if not self.context.ok():
-                    return  # shutting down (Ctrl-C): publishing fails, nothing to report
-                text = f"frame not processed: {type(exc).__name__}: {exc}"
-                self._error(text)
-                self.warn_limited(f"process:{type(exc).__name__}", text)
+                detected = self._detect(job)
+                if detected is None:
+                    continue
+                if len(self.threads) == 1:
+                    self._measure(job, *detected)
+                    continue
+                job.since = time.monotonic()
+                while not self._stop.is_set():
+                    with contextlib.suppress(queue.Full):
+                        self._detected.put((job, *detected), timeout=0.1)
+                        break
+
+    def _measure_work(self) -> None:
+        """The second stage (``pipelined``): geometry, tracking and publishing of the detected frames, in order."""
+        while not self._stop.is_set():
+            try:
+                job, frame, found = self._detected.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            with self._guarded():
+                job.timing["handoff_ms"] = 1000 * (time.monotonic() - job.since)
+                self._measure(job, frame, found)
+
+    @contextlib.contextmanager
+    def _guarded(self) -> Iterator[None]:
+        """One bad frame is counted and logged; the stage goes on."""
+        try:
+            yield
+        except Exception as exc:  # noqa: BLE001 - any error of one frame, whatever its type
+            if not self.context.ok():
+                return  # shutting down (Ctrl-C): publishing fails, nothing to report
+            text = f"frame not processed: {type(exc).__name__}: {exc}"
+            self._error(text)
+            self.warn_limited(f"process:{type(exc).__name__}", text)
 
     def _fresher(self, job: Job) -> Job:
         """``job``, or the next frame when that is due sooner than ``job`` has waited (see prefer_fresh)."""
@@ -421,11 +461,8 @@ class AppleEstimator(Node):
         self._count("dropped")
         return newer
 
-    def _process(self, job: Job) -> None:
-        if job.epoch != self._worker_epoch:
-            # The stamps went back: old tracks would be matched against predictions into the past.
-            self._worker_epoch = job.epoch
-            self.tracker.tracks.clear()
+    def _detect(self, job: Job) -> tuple[FrameLike, Any] | None:
+        """The frame of ``job`` and its detections; None for a frame that is skipped (counted and noted)."""
         timing = job.timing
         t0 = time.perf_counter()
         frame = self.builder.build(job.cmsg, job.dmsg, job.intrinsics, color_topic=self.p["color_topic"],
@@ -433,7 +470,7 @@ class AppleEstimator(Node):
         if frame is None:
             if self.builder.last_skip is not None:
                 self._note(self.builder.last_skip[1])
-            return
+            return None
         if self.p["masks"] == "gt":
             with self._lock:
                 text = self.truth.get(frame.stamp_ns)
@@ -442,17 +479,27 @@ class AppleEstimator(Node):
                 self._count("no_ground_truth")
                 self._note("no ground truth for a frame (masks:=gt): skipped")
                 self.warn_limited("nogt", "no ground truth for a frame (masks:=gt): skipped")
-                return
+                return None
         t1 = time.perf_counter()
         found = self.processor.detect(frame)
-        t2 = time.perf_counter()
-        result = self.processor(frame, found)
-        t3 = time.perf_counter()
         timing["decode_ms"] = 1000 * (t1 - t0)
-        timing["detection_ms"] = 1000 * (t2 - t1)
+        timing["detection_ms"] = 1000 * (time.perf_counter() - t1)
+        return frame, found
+
+    def _measure(self, job: Job, frame: FrameLike, found: Any) -> None:
+        """Geometry and tracking of a detected frame, then its results published."""
+        if job.epoch != self._worker_epoch:
+            # The stamps went back: old tracks would be matched against predictions into the past.
+            self._worker_epoch = job.epoch
+            self.tracker.tracks.clear()
+        timing = job.timing
+        t0 = time.perf_counter()
+        result = self.processor(frame, found)
+        elapsed_ms = 1000 * (time.perf_counter() - t0)
         timing["tracking_ms"] = self.tracker.last_ms
-        timing["geometry_ms"] = 1000 * (t3 - t2) - self.tracker.last_ms
-        timing["processing_ms"] = 1000 * (t3 - t0)  # decode + detection + geometry + tracking
+        timing["geometry_ms"] = elapsed_ms - self.tracker.last_ms
+        # decode + detection + geometry + tracking: the work, without the waits between the stages
+        timing["processing_ms"] = timing["decode_ms"] + timing["detection_ms"] + elapsed_ms
         self._publish(frame, result, job.cmsg.header, timing)
 
     def _publish(self, frame: FrameLike, result: FrameResult, header: Any, timing: dict[str, float]) -> None:
@@ -539,13 +586,13 @@ class AppleEstimator(Node):
                    ("errors", str(c["errors"])),
                    ("last error", f"{last_error} ({now - error_at:.0f} s ago)" if last_error else "none")]
         values += _timing_figures(recent)
-        values += [("waiting", str(self.queue.qsize() + len(self._awaiting_gt))),
+        values += [("waiting", str(self.queue.qsize() + self._detected.qsize() + len(self._awaiting_gt))),
                    # Counted as applefit run and applefit report count: tracks confirmed on evidence.
                    ("unique apples", str(self.tracker.unique_count))]
         # The level: what a robot's monitor should act on, from the recent window.
         level, message = OK, f"measuring: {rate('processed')} results/s"
         window = f"in the last {span:.0f} s"
-        if not self.worker.is_alive() and not self._stop.is_set():
+        if not all(t.is_alive() for t in self.threads) and not self._stop.is_set():
             level, message = ERROR, "the processing thread stopped"
         elif self.intrinsics is None and delta["color"]:
             level, message = WARN, f"no camera_info on {self.p['camera_info_topic']} yet: frames are skipped"
@@ -580,9 +627,10 @@ class AppleEstimator(Node):
             hardware_id=self._frame_id, stamp=self.get_clock().now().to_msg()))
 
     def close(self) -> None:
-        if getattr(self, "worker", None) is not None:
+        if getattr(self, "threads", None):
             self._stop.set()
-            self.worker.join(timeout=2.0)
+            for thread in self.threads:
+                thread.join(timeout=2.0)
             self._log_stats()
 
 

@@ -15,10 +15,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 
 #: Where the time of a frame goes, in the order it is spent (keys of ``timing_ms``, without "_ms").
-STAGES = ("transport", "sync", "gt_wait", "queue", "decode", "detection", "geometry", "tracking", "publishing",
-          "debug_image")
-#: Stages only some setups have (masks:=gt; a debug image subscriber): no figure when absent.
-OPTIONAL_STAGES = ("gt_wait", "debug_image")
+STAGES = ("transport", "sync", "gt_wait", "queue", "decode", "detection", "handoff", "geometry", "tracking",
+          "publishing", "debug_image")
+#: Stages only some setups have (masks:=gt; the estimator's two stages, the wait between them; a debug
+#: image subscriber): no figure when absent.
+OPTIONAL_STAGES = ("gt_wait", "handoff", "debug_image")
 
 
 def declare(node: Node, defaults: Mapping[str, Any]) -> dict[str, Any]:
