@@ -252,13 +252,15 @@ class GroundTruthMeasure:
         return self.estimate(frame, self.detect(frame))
 
 
-def make_measure(mode: str = MeasureMode.MODEL, *, config_path: str | Path | None = None) -> Measure:
+def make_measure(mode: str = MeasureMode.MODEL, *, config_path: str | Path | None = None,
+                 threads: int | None = 1) -> Measure:
     """The measure of ``applefit run`` and the node: the detection pipeline or a synthetic bag's truth.
 
-    Both read the ``geometry:`` section of ``config_path`` (None: the defaults).
+    Both read the ``geometry:`` section of ``config_path`` (None: the defaults); ``threads``:
+    onnxruntime's threads per model, as :meth:`Pipeline.from_config` takes them.
     """
     if mode == MeasureMode.MODEL:
-        return Pipeline.from_config(config_path)
+        return Pipeline.from_config(config_path, threads=threads)
     if mode == MeasureMode.GT:
         return GroundTruthMeasure(geometry=load_section(GeometryConfig, "geometry", config_path))
     raise InputError(f"unknown measure mode {mode!r}; choose one of {MODES}")

@@ -254,17 +254,20 @@ def test_a_mask_declared_exact_is_refined_only_where_its_colour_edges_refute_it(
     rows, cols, origin = _crop(visible)
     kept = refine_outline(visible[rows, cols], rgb=rgb[rows, cols], origin_px=origin, mask_sigma_px=0.5,
                           exact_max_scatter_px=0.35)
-    assert kept.scatter is not None and kept.scatter.spread_px < 0.35
+    assert kept.scatter is not None
+    assert kept.scatter.spread_px < 0.35
     assert not kept.refined
     assert kept.mask_sigma_px == 0.5
     drawn = hand_drawn_mask(K, CENTER, RADIUS, rng=np.random.default_rng(0))
     before, _, _ = mask_boundary(drawn[rows, cols])
     refuted = refine_outline(drawn[rows, cols], rgb=rgb[rows, cols], origin_px=origin, mask_sigma_px=0.5,
                              exact_max_scatter_px=0.35, contradicted_sigma_px=3.0)
-    assert refuted.scatter is not None and refuted.scatter.spread_px > 0.35
+    assert refuted.scatter is not None
+    assert refuted.scatter.spread_px > 0.35
     assert refuted.refined
     assert refuted.mask_sigma_px == 3.0
     # Moved onto the edge: nearer the true outline than the hand's polygon.
     assert _distance_to_truth(refuted.points_px).mean() < 0.5 * _distance_to_truth(before + np.array(origin)).mean()
     trusted = refine_outline(drawn[rows, cols], rgb=rgb[rows, cols], origin_px=origin, mask_sigma_px=0.5)
-    assert trusted.scatter is None and not trusted.refined
+    assert trusted.scatter is None
+    assert not trusted.refined

@@ -97,10 +97,11 @@ DEFAULTS: dict[str, Any] = {
     # frame interval, it takes the next frame instead (due sooner than the wait it saves): fresher
     # results when processing is behind the camera. false = always the waiting one.
     "prefer_fresh": True,
-    # Two stages, each in its own thread: the next frame's detection (onnxruntime, which releases the
-    # GIL) runs while this frame is measured (geometry and tracking), so a result comes every
-    # max(detection, geometry) rather than every detection + geometry. false = one stage.
-    "pipelined": True,
+    # true: two stages, each in its own thread: the next frame's detection (onnxruntime, which releases
+    # the GIL, one thread per model) runs while this frame is measured (geometry and tracking), so a
+    # result comes every max(detection, geometry) rather than every detection + geometry: more results
+    # a second, each a little later. false: one stage, the detection on all cores: each result sooner.
+    "pipelined": False,
     "marker_lifetime_s": 0.5,
     "publish_debug_image": True,
     "gt_wait_s": 5.0,                  # in masks:=gt, how long a frame waits for its ground truth
@@ -177,7 +178,10 @@ class AppleEstimator(Node):
             return
         config = self.p["config"] or None
         try:
-            measure = make_measure(self.p["masks"], config_path=config)
+            # One stage has the cores to itself between frames: onnxruntime's own threads (all of them).
+            # Two stages share them: one thread per model, the other core for the geometry. A parameter
+            # file's detect.threads wins over both.
+            measure = make_measure(self.p["masks"], config_path=config, threads=1 if self.p["pipelined"] else 0)
             self.tracker = TimedTracker(TrackerConfig.load(config))
             self.sync = ApproximateTimeSync(
                 2, queue_size=int(self.p["sync_queue_size"]), slop_s=float(self.p["sync_slop_s"]),

@@ -37,8 +37,7 @@
     sync_jump_confirm: 3             # that many such stamps in a row are a time jump (fewer: outliers, dropped)
     queue_size: 1                    # frames waiting for processing; beyond that the oldest is dropped
     prefer_fresh: true               # queue_size 1: a frame waiting over half the frame interval gives way to the next
-    pipelined: true                  # detect the next frame while this one is measured (two threads); false = one
-    pipelined: true                  # detect the next frame while this one is measured (two threads); false = one
+    pipelined: false                 # true: detect the next frame while this one is measured (more results/s, each later)
     marker_lifetime_s: 0.5
     publish_debug_image: true        # only rendered while someone subscribes
     gt_wait_s: 5.0                   # masks:=gt: how long a frame waits for its ground truth
