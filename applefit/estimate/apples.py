@@ -319,6 +319,10 @@ def estimate_apples(depth: Any, intrinsics: CameraIntrinsics, masks: Any, keypoi
     rows stem, base_left, base_right, columns u, v, confidence (<= 0: not visible). ``rgb``:
     None or the (H, W, 3) uint8 colour image in RGB order, aligned to depth: with it the mask
     outlines are refined on colour and depth, without it on depth alone.
+    The masks are taken as exact unless ``mask_edge_sigma_px`` says how far off their outlines are
+    (a detector's: about 3 px); with ``rgb``, a mask taken as exact whose colour edges scatter
+    about its outline (``exact_mask_max_scatter_px``) is measured as approximate, and its
+    ``method_reason`` says so.
     ``options``: any :class:`~applefit.geometry.config.GeometryConfig` field, or ``config=``.
     Bad arguments raise :class:`~applefit.errors.InputError`; a bad apple gets a ``status``.
     """
