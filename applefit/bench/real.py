@@ -42,6 +42,7 @@ from applefit.bench.akfruit import CREDIT, AkFruitFrame, AkFruitObject, data_dir
 from applefit.bench.stats import error_stats, format_table, paired_mask_ious
 from applefit.geometry.config import GeometryConfig
 from applefit.geometry.noise import DepthNoiseModel
+from applefit.geometry.outline import EDGE_SIGMA_PX
 from applefit.results import RADIUS_ATTRIBUTES, AppleEstimate
 
 SOURCES: tuple[str, ...] = ("hand", "model")
@@ -266,11 +267,15 @@ def summarise(result: SourceResult) -> dict[str, Any]:
     ious = np.array([v.iou for v in found])
     statuses = Counter(str(v.est.status) for v in result.views if v.est is not None)
     chosen = Counter(str(v.est.method) for v in found if v.est is not None)
+    # Masks declared exact that their colour edges refuted (measured as approximate).
+    refuted = sum(v.est is not None and v.est.mask_edge_sigma_px > EDGE_SIGMA_PX and np.isfinite(v.est.edge_scatter_px)
+                  for v in result.views)
     return {
         "apple_views": len(apples), "found": len(found), "recall": len(found) / len(apples) if apples else math.nan,
         "median_iou": float(np.median(ious)) if ious.size else math.nan,
         "detections": result.detections, "time_s": result.time_s, "min_iou": result.min_iou,
         "statuses": dict(sorted(statuses.items())), "recommended_methods": dict(sorted(chosen.items())),
+        "refuted_exact_masks": int(refuted),
         "errors_mm": {label: method_stats(views) | {"views": len(views)} for label, views in _groups(result)},
         "spheres": [{"frame": v.frame_name, "fruit_id": v.obj.fruit_id, "true_diameter_mm": v.obj.diameter_mm,
                      "found": v.est is not None, "iou": v.iou,
@@ -336,6 +341,9 @@ def print_source(result: SourceResult, *, verbose: bool) -> None:
               f"spheres found: {sum(v.est is not None for v in result.spheres)} of {len(result.spheres)}")
     print(f"statuses: {', '.join(f'{k} {n}' for k, n in s['statuses'].items()) or 'none'}; recommended by: "
           f"{', '.join(f'{k} {n}' for k, n in s['recommended_methods'].items()) or 'none'}")
+    if result.name == "hand":
+        print(f"masks declared exact that their colour edges refute (geometry.exact_mask_max_scatter_px), measured "
+              f"as approximate: {s['refuted_exact_masks']} of {len(result.views)} views")
     print("\ndiameter error of the apple views, mm (estimate - caliper)" +
           (" (matched apples only)" if result.name == "model" else ""))
     print(_error_table(result))

@@ -124,6 +124,8 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
                                  exact_max_scatter_px=cfg.exact_mask_max_scatter_px,
                                  contradicted_sigma_px=cfg.contradicted_mask_sigma_px,
                                  origin_px=(x0, y0), image_shape=k.shape)
+        if refined.scatter is not None:
+            out.edge_scatter_px = refined.scatter.spread_px
         if refined.mask_sigma_px != cfg.mask_edge_sigma_px and refined.scatter is not None:
             # Measured from here on (the fusion's sigmas, the cuts) as the approximate mask it is.
             cfg = dataclasses.replace(cfg, mask_edge_sigma_px=refined.mask_sigma_px)
@@ -142,6 +144,7 @@ def _estimate_one(index: int, mask: np.ndarray, depth: np.ndarray, depth_scale: 
         return (refined.points_px - 0.5 * refined.normals).astype(np.float32), labels, apple, pixel_centres
 
     outline, silhouette, region, (circle_edge_px, caliper_edge_px, fit_edge_px) = outline_of(crop)
+    out.mask_edge_sigma_px = cfg.mask_edge_sigma_px
     # A detector's mask (less precise than a colour edge), not an exact one: only such a mask is
     # re-cut or cut free of a neighbour.
     approximate = cfg.mask_edge_sigma_px > EDGE_SIGMA_PX

@@ -60,6 +60,11 @@ class AppleEstimate:
     outline_shift_px: float = float("nan")
     edge_support: float = float("nan")
     silhouette_share: float = float("nan")
+    # The mask's outline sigma the estimate used (pixels): the declared mask_edge_sigma_px, or
+    # contradicted_mask_sigma_px where the colour edges refuted a mask declared exact; and the
+    # spread of those edges about a mask declared exact (pixels; NaN where not checked or no verdict).
+    mask_edge_sigma_px: float = float("nan")
+    edge_scatter_px: float = float("nan")
     # sphere_radius - circle_radius, metres.
     disagreement_m: float = float("nan")
     # 3D stem axis (unit vector base -> stem) and the thesis 2D angle.

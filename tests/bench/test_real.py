@@ -262,6 +262,9 @@ def test_bench_real_writes_csv_and_json(tmp_path: Path) -> None:
     assert len(hand["spheres"]) == 2 * SPHERES_PER_FRAME
     assert hand["errors_mm"]["all"]["views"] == 2 * APPLES_PER_FRAME
     assert {"circle", "circle_pc", "caliper", "sphere", "recommended"} <= set(hand["errors_mm"]["all"])
+    # Hand-drawn masks, declared exact: most are refuted by their colour edges (and the bench says how many).
+    assert 0.8 * len(hand["views"]) <= hand["refuted_exact_masks"] <= len(hand["views"])
+    assert "masks declared exact that their colour edges refute" in text
     assert data["noise"]["choice"] == "azure-kinect"
     table = read_apples_csv(out_csv)
     assert len(table) == 2 * APPLES_PER_FRAME

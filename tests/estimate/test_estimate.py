@@ -586,7 +586,11 @@ def test_a_hand_drawn_mask_declared_exact_is_measured_as_the_approximate_mask_it
         (est,) = estimate_apples(depth, K, [drawn], rgb=rgb)
         (raw,) = estimate_apples(depth, K, [drawn], rgb=rgb, exact_mask_max_scatter_px=0.0)
         assert "mask declared exact, but its colour edges scatter" in est.method_reason
+        assert est.mask_edge_sigma_px == 3.0
+        assert est.edge_scatter_px > 0.35
         assert "declared exact" not in raw.method_reason
+        assert raw.mask_edge_sigma_px == 0.5
+        assert math.isnan(raw.edge_scatter_px)
         checked.append(2000 * abs(est.circle_pc_radius - radius))
         trusted.append(2000 * abs(raw.circle_pc_radius - radius))
     assert max(checked) < 2.0
@@ -594,6 +598,8 @@ def test_a_hand_drawn_mask_declared_exact_is_measured_as_the_approximate_mask_it
     (exact,) = estimate_apples(depth, K, [visible], rgb=rgb)
     (unchecked,) = estimate_apples(depth, K, [visible], rgb=rgb, exact_mask_max_scatter_px=0.0)
     assert "declared exact" not in exact.method_reason
+    assert exact.mask_edge_sigma_px == 0.5
+    assert exact.edge_scatter_px < 0.35
     assert exact.radius == unchecked.radius
     assert exact.circle_pc_radius == unchecked.circle_pc_radius
     with pytest.raises(ConfigError, match="contradicted_mask_sigma_px"):
