@@ -242,24 +242,22 @@ def refine_outline(mask: NDArray[np.bool_], *, rgb: NDArray[np.uint8] | None = N
     approximate = mask_sigma_px > edge_sigma_px
     # Specks around an approximate mask are the detector's noise; an exact mask's pieces are the apple.
     points, normals, blob = mask_boundary(mask, min_blob_share=DETECTOR_BLOB_SHARE if approximate else 0.0)
-    out = Outline(points_px=points, normals=normals, blob=blob, shift_px=np.zeros(len(points)),
-                  supported=np.zeros(len(points), dtype=bool), silhouette=np.ones(len(points), dtype=bool),
-                  mask_sigma_px=mask_sigma_px)
-    if len(points) == 0:
-        return out
     edges: tuple[FloatArray, BoolArray] | None = None
-    if rgb is not None and not approximate and exact_max_scatter_px > 0:
+    scatter: EdgeScatter | None = None
+    if len(points) and rgb is not None and not approximate and exact_max_scatter_px > 0:
         edges = _colour_edges(points, normals, mask, rgb, search_px=search_px, step_px=step_px,
                               min_separation=min_separation, min_step=min_step)
-        out.scatter = None if edges is None else _scatter(*edges, blob)
-        if out.scatter is not None and out.scatter.spread_px > exact_max_scatter_px:
+        scatter = None if edges is None else _scatter(*edges, blob)
+        if scatter is not None and scatter.spread_px > exact_max_scatter_px:
             approximate, mask_sigma_px = True, contradicted_sigma_px
-            out.mask_sigma_px = mask_sigma_px
             if blob[-1] > 0:  # pieces: the specks among them are left out now, as from any approximate mask
-                out.points_px, out.normals, out.blob = mask_boundary(mask, min_blob_share=DETECTOR_BLOB_SHARE)
-                k = len(out.points_px)
-                out.shift_px, out.supported, out.silhouette = np.zeros(k), np.zeros(k, bool), np.ones(k, bool)
+                points, normals, blob = mask_boundary(mask, min_blob_share=DETECTOR_BLOB_SHARE)
                 edges = None
+    out = Outline(points_px=points, normals=normals, blob=blob, shift_px=np.zeros(len(points)),
+                  supported=np.zeros(len(points), dtype=bool), silhouette=np.ones(len(points), dtype=bool),
+                  mask_sigma_px=mask_sigma_px, scatter=scatter)
+    if len(points) == 0:
+        return out
     if rgb is not None and approximate:
         # The mask's own outline is a measurement too: refine only a mask less precise than the
         # colour edge, search within three of its sigmas, weight the two by their variances.

@@ -419,7 +419,7 @@ class AppleEstimator(Node):
                 detected = self._detect(job)
                 if detected is None:
                     continue
-                if len(self.threads) == 1:
+                if not self.p["pipelined"]:
                     self._measure(job, *detected)
                     continue
                 job.since = time.monotonic()
