@@ -45,7 +45,7 @@ geometry:
   caliper_edge_px: 0.33        # widen the caliper half-width by this many pixels
   caliper_min_fill: 0.5        # masks filling less of their enclosing circle use the circle instead
   caliper_min_gain: 0.03       # ... and so do round silhouettes (caliper not 3 % narrower than the circle)
-  caliper_max_gain: 0.2        # a caliper over 20 % narrower (more than an apple's shape allows): the sphere picks caliper or circle
+  caliper_max_gain: 0.15       # a caliper over 15 % narrower (more than an apple's shape allows): the sphere picks caliper or circle
   max_disagreement_sigma: 3.0  # sphere further than this from the silhouette: left out
   shape_sigma_silhouette: 0.035  # shape term of the expected radius error (fraction of R): silhouette
   shape_sigma_sphere: 0.09     # ... and sphere fit (measured with applefit bench accuracy)

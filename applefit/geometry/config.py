@@ -119,12 +119,13 @@ class GeometryConfig:
     # ... and only when it is at least this fraction narrower than the circle (else the fruit is round
     # and the circle, using every direction, is the more precise).
     caliper_min_gain: float = 0.03
-    # Up to this fraction narrower, the caliper is the silhouette estimate. An apple's length is at
-    # most about 1.25x its diameter, so beyond it one of the two read a wrong outline (a wrong
-    # axis, a band between occluders, a mask leaking onto a neighbour): the one nearer the sphere
-    # fit's radius is kept where the sphere can tell them apart (its 1-sigma under half their
-    # difference), else the circle.
-    caliper_max_gain: float = 0.2
+    # Up to this fraction narrower, the caliper is the silhouette estimate. Seen from the side, a fruit
+    # L times as long as wide has a circle 1 - 1/L wider than its caliper: 0.15 lets an apple 1.18x
+    # as long as wide through. Beyond it one of the two read a wrong outline (a wrong axis, a band
+    # between occluders, a mask cut by a detection box tighter than the apple, a mask leaking onto a
+    # neighbour): the one nearer the sphere fit's radius is kept where the sphere can tell them apart
+    # (its 1-sigma under half their difference), else the circle.
+    caliper_max_gain: float = 0.15
     # Drop the sphere from the recommendation when it disagrees with the silhouette by more than this.
     max_disagreement_sigma: float = 3.0
     # Shape term of the expected radius error, as a fraction of the radius: fruit are not

@@ -402,6 +402,29 @@ def test_an_apple_between_two_nearer_stems_is_not_sized_by_the_band_between_them
     assert trusting.method == "caliper"
 
 
+def test_a_mask_cut_by_a_box_narrower_than_the_apple_is_sized_by_its_arcs() -> None:
+    """A detector's mask of an 80 mm apple at 0.6 m cropped to a box 17 % narrower than the apple.
+
+    Across the stem axis the caliper reads the box, not the apple; no apple is that much longer
+    than wide, so the silhouette's arcs above and below (the circle) size it, and the sphere fit
+    says which of the two is right.
+    """
+    center, radius = np.array([0.02, 0.01, 0.6]), 0.04
+    z = sphere_depth(K, center, radius)
+    z = add_depth_noise(z, rng=np.random.default_rng(3), scale=1.0, correlation_px=5.0)
+    u0, _ = K.project(center)
+    inside_box = np.abs(np.arange(K.width)[None, :] - u0) <= 0.83 * radius * K.fx / center[2]
+    mask = np.isfinite(z) & np.broadcast_to(inside_box, z.shape)
+    depth = np.where(mask, np.round(np.nan_to_num(z) * 1000), 0).astype(np.uint16)
+    (est,) = estimate_apples(depth, K, [mask], mask_edge_sigma_px=3.0)
+    assert 2000 * (est.caliper_radius - radius) < -10.0  # the box's width
+    assert est.method != "caliper"
+    assert 2000 * abs(est.radius - radius) <= 2.0, est.method_reason
+    assert "more than an apple's shape allows" in est.method_reason
+    (old,) = estimate_apples(depth, K, [mask], mask_edge_sigma_px=3.0, caliper_max_gain=0.2)
+    assert 2000 * (old.radius - radius) < -8.0  # the caliper across the cut leads
+
+
 def test_a_mask_leaking_onto_a_neighbour_below_is_sized_by_the_caliper() -> None:
     """The mask takes in a 50 mm apple touching an 80 mm one from below: the circle spans both, the caliper not."""
     ca, ra = np.array([0.02, -0.01, 0.6]), 0.04
