@@ -25,24 +25,6 @@ SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
 BUNDLED_MODELS = all(p.is_file() for p in (BUNDLED_SEG, BUNDLED_POSE, BUNDLED_KEYPOINTS, BUNDLED_VERIFY))
 
 
-@contextmanager
-def sigint_reaches_children() -> Iterator[None]:
-    """Processes started inside this block take Ctrl-C (SIGINT) even when this one ignores it.
-
-    A shell starts a background job (``make check &``, ``nohup``) with SIGINT ignored, and an ignored
-    signal stays ignored across exec, so the interrupt a test sends its child would be lost.
-    A handler does not survive exec: while one is set, children start with SIGINT's default.
-    """
-    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-    if ignored:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        yield
-    finally:
-        if ignored:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 # -- ROS 2 processes on loopback ------------------------------------------------------------------
 # Every ROS 2 process a test starts runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a domain
 # chosen here (from the pid and the pytest-xdist worker), so DDS traffic stays on this machine.

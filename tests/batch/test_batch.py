@@ -13,7 +13,7 @@ from applefit.batch import DASK_WORKER_CONFIG, BatchOptions, dask_worker_environ
 from applefit.errors import InputError
 from applefit.pipeline import run_bag
 from applefit.synth import write_synthetic_bag
-from tests.support import ROSBAG2_FIXTURES, sigint_reaches_children
+from tests.support import ROSBAG2_FIXTURES
 
 OPTIONS = BatchOptions(mode="gt", images=False)
 
@@ -153,9 +153,7 @@ def test_ctrl_c_stops_the_batch_and_keeps_the_finished_bags(tmp_path: Path, to: 
     cmd = [sys.executable, "-m", "applefit", "run", str(bags), "--out", str(out), "--masks", "gt", "--no-images",
            "--workers", "1"]
     # Its own process group, as a terminal's Ctrl-C reaches the command and its worker processes.
-    with sigint_reaches_children():
-        proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                text=True)
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 120
         while not (out / "a_short" / "summary.json").exists() and time.monotonic() < deadline:

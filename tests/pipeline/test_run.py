@@ -15,7 +15,7 @@ from applefit.pipeline.run import MARKERS_TOPIC, POSES_TOPIC, RESULTS_TOPIC, run
 from applefit.results import THESIS_COLUMNS, read_apples_csv
 from applefit.synth import write_synthetic_bag
 from applefit.track import TrackerConfig
-from tests.support import BUNDLED_MODELS, ROSBAG2_FIXTURES, sigint_reaches_children
+from tests.support import BUNDLED_MODELS, ROSBAG2_FIXTURES
 
 FRAMES = 24
 
@@ -127,9 +127,8 @@ def test_an_interrupted_run_keeps_every_finished_frame(bag, tmp_path):
     import time
 
     out = tmp_path / "o"
-    with sigint_reaches_children():
-        proc = subprocess.Popen([sys.executable, "-m", "applefit", "run", str(bag[0]), "--out", str(out), "--masks",
-                                 "gt", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "applefit", "run", str(bag[0]), "--out", str(out), "--masks", "gt",
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     csv = out / "apples.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not csv.exists() or csv.read_text().count("\n") < 12):
