@@ -21,6 +21,12 @@ geometry gets :data:`AZURE_KINECT_NOISE` (``--noise azure-kinect``), derived fro
 published specification, not from these frames; ``--noise config`` keeps the noise of the
 parameter file (the D435's by default). ``--csv`` writes the apple views in the results-CSV schema
 (``applefit report`` reads it), ``--json`` every number.
+
+Random draws: the sphere fit draws its RANSAC samples and its point subsets from ``geometry.seed``.
+On these time-of-flight caps the draw moves the fit by millimetres, and with it the fused estimate,
+so one draw's MAE is partly luck. ``--draws N`` measures the hand masks with the seeds
+``geometry.seed`` to ``geometry.seed + N - 1`` and prints each method's MAE per draw, their mean and
+range, and how far each view's sphere fit moves between the draws (:func:`measure_draws`).
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ import numpy as np
 
 from applefit.bench.akfruit import CREDIT, AkFruitFrame, AkFruitObject, data_dir, load_frames
 from applefit.bench.stats import error_stats, format_table, paired_mask_ious
+from applefit.errors import InputError
 from applefit.geometry.config import GeometryConfig
 from applefit.geometry.noise import DepthNoiseModel
 from applefit.geometry.outline import EDGE_SIGMA_PX
@@ -93,6 +100,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the apple views in the results-CSV schema (gt_* = caliper): hand masks to "
                              "CSV, the model's matched apples to CSV with _model before the suffix")
     parser.add_argument("--json", type=Path, default=None, help="write every number as JSON here")
+    parser.add_argument("--draws", type=int, default=1, metavar="N",
+                        help="hand masks: measure them with N random draws of the sphere fit (geometry.seed, "
+                             "seed + 1, ...) and print each method's MAE per draw, their mean and range (default 1: "
+                             "the configured draw only)")
 
 
 def noise_setting(cfg: GeometryConfig, choice: str) -> tuple[GeometryConfig, str]:
@@ -249,6 +260,56 @@ def measure_model(frames: Sequence[AkFruitFrame], config: Path | None, noise: st
     return result
 
 
+@dataclass(frozen=True, slots=True)
+class DrawSpread:
+    """The hand masks measured with several random draws of the sphere fit (:func:`measure_draws`)."""
+
+    #: ``geometry.seed`` of each draw.
+    seeds: list[int]
+    #: Per method, its diameter MAE over the apple views (mm), one per draw.
+    mae_mm: dict[str, list[float]]
+    #: Per apple view, how far its sphere fit's diameter moves over the draws (largest minus smallest, mm;
+    #: NaN where no draw fitted a sphere).
+    sphere_range_mm: list[float]
+
+    def summary(self) -> dict[str, Any]:
+        spread = np.array(self.sphere_range_mm, dtype=float)
+        found = spread[np.isfinite(spread)]
+        return {"seeds": self.seeds, "mae_mm": self.mae_mm,
+                "mae_mean_mm": {k: float(np.mean(v)) for k, v in self.mae_mm.items()},
+                "sphere_range_mm": {"mean": float(found.mean()) if found.size else math.nan,
+                                    "median": float(np.median(found)) if found.size else math.nan,
+                                    "max": float(found.max()) if found.size else math.nan, "views": int(found.size)}}
+
+
+def measure_draws(frames: Sequence[AkFruitFrame], cfg: GeometryConfig, *, draws: int,
+                  first: SourceResult | None = None) -> DrawSpread:
+    """:func:`measure_hand` with ``draws`` seeds from ``cfg.seed`` on (``first``: that seed's result, reused)."""
+    if draws < 1:
+        raise InputError(f"--draws must be at least 1, got {draws}")
+    results = [first if i == 0 and first is not None
+               else measure_hand(frames, dataclasses.replace(cfg, seed=cfg.seed + i)) for i in range(draws)]
+    mae = {name: [method_stats(r.apples)[name]["mae"] for r in results] for name, _ in RADIUS_ATTRIBUTES}
+    sphere = np.array([[v.diameter_mm("sphere_radius") for v in r.apples] for r in results])
+    seen = np.isfinite(sphere).any(axis=0)
+    spread = np.full(sphere.shape[1], math.nan)
+    spread[seen] = np.nanmax(sphere[:, seen], axis=0) - np.nanmin(sphere[:, seen], axis=0)
+    return DrawSpread(seeds=[cfg.seed + i for i in range(draws)], mae_mm=mae, sphere_range_mm=spread.tolist())
+
+
+def print_draws(spread: DrawSpread) -> None:
+    names = [name for name, _ in RADIUS_ATTRIBUTES]
+    rows: list[list[Any]] = [[seed, *(spread.mae_mm[n][i] for n in names)] for i, seed in enumerate(spread.seeds)]
+    rows.append(["mean", *(float(np.mean(spread.mae_mm[n])) for n in names)])
+    rows.append(["range", *(f"{min(spread.mae_mm[n]):.2f}-{max(spread.mae_mm[n]):.2f}" for n in names)])
+    s = spread.summary()["sphere_range_mm"]
+    print(f"\n## hand masks over {len(spread.seeds)} random draws of the sphere fit (geometry.seed "
+          f"{spread.seeds[0]}-{spread.seeds[-1]}): diameter MAE of the apple views, mm")
+    print(format_table(["geometry.seed", *(f"{n} MAE" for n in names)], rows))
+    print(f"how far one view's sphere fit moves between the draws (largest minus smallest diameter), over "
+          f"{s['views']} apple views: mean {s['mean']:.1f} mm, median {s['median']:.1f} mm, largest {s['max']:.1f} mm")
+
+
 def method_stats(views: Sequence[View]) -> dict[str, dict[str, float]]:
     """Per method: n, MAE, bias, RMSE of the diameter error (mm) over ``views`` that have a value."""
     return {name: error_stats(np.array([v.error_mm(attr) for v in views])) for name, attr in RADIUS_ATTRIBUTES}
@@ -402,6 +463,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.colour is not None:
         check_colour_degradation(args.colour)
+    if args.draws < 1:
+        raise InputError(f"--draws must be at least 1, got {args.draws}")
+    if args.draws > 1 and args.source == "model":
+        raise InputError("--draws measures the hand masks: use it with --source hand or both")
     root = data_dir(args.data)
     frames = load_frames(root)
     if args.colour is not None:
@@ -419,6 +484,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"# colour images degraded: {args.colour}")
 
     results: list[SourceResult] = []
+    draws: DrawSpread | None = None
     for name in sources:
         if name == "hand":
             result = measure_hand(frames, cfg)
@@ -426,6 +492,9 @@ def run(args: argparse.Namespace) -> int:
             result = measure_model(frames, args.config, args.noise, min_iou=args.min_iou)
         results.append(result)
         print_source(result, verbose=args.verbose)
+        if name == "hand" and args.draws > 1:
+            draws = measure_draws(frames, cfg, draws=args.draws, first=result)
+            print_draws(draws)
 
     if args.csv is not None:
         for result in results:
@@ -440,6 +509,8 @@ def run(args: argparse.Namespace) -> int:
                          "noise_correlation_px": cfg.noise_correlation_px},
                "min_iou": args.min_iou, "colour": args.colour, "wall_s": time.perf_counter() - t0,
                "sources": {r.name: summarise(r) for r in results}}
+        if draws is not None:
+            out["sources"]["hand"]["draws"] = draws.summary()
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_json_ready(out), indent=1))
         print(f"\nnumbers written to {args.json}")

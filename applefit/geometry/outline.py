@@ -149,8 +149,9 @@ def mask_boundary(mask: NDArray[np.bool_], *, smooth_px: float = 1.5,
     if not contours:
         return _empty2(), _empty2(), np.zeros(0, dtype=np.int64)
     # Every blob of the apple (a branch may cut it in two), not the specks a detector leaves around it.
-    areas = np.array([cv2.contourArea(c) + len(c) for c in contours])
-    keep = [c for c, a in zip(contours, areas, strict=True) if a >= min_blob_share * areas.max()]
+    areas = [cv2.contourArea(c) + len(c) for c in contours]
+    floor = min_blob_share * max(areas)
+    keep = [c for c, a in zip(contours, areas, strict=True) if a >= floor]
     contour = np.concatenate([c.reshape(-1, 2) for c in keep]).astype(np.float64)
     blob = np.repeat(np.arange(len(keep)), [len(c) for c in keep])
     blurred = cv2.GaussianBlur(m8.astype(np.float32), (0, 0), smooth_px, borderType=cv2.BORDER_CONSTANT)

@@ -285,6 +285,30 @@ def _bench_json(tmp_path: Path, *args: str) -> dict[str, Any]:
     return data
 
 
+def test_bench_real_reports_the_spread_over_random_draws(tmp_path: Path) -> None:
+    """--draws 3: the hand masks measured with geometry.seed 0, 1, 2. The thesis circle draws nothing at random,
+    so its MAE is the same in each; the sphere fit does, and the first draw is the bench's own run."""
+    data = _bench_json(tmp_path, "--source", "hand", "--draws", "3")
+    hand = data["sources"]["hand"]
+    draws = hand["draws"]
+    assert draws["seeds"] == [0, 1, 2]
+    assert len(set(draws["mae_mm"]["circle"])) == 1
+    assert draws["mae_mm"]["recommended"][0] == pytest.approx(hand["errors_mm"]["all"]["recommended"]["mae"])
+    assert draws["mae_mm"]["sphere"][0] == pytest.approx(hand["errors_mm"]["all"]["sphere"]["mae"])
+    assert draws["mae_mean_mm"]["sphere"] == pytest.approx(float(np.mean(draws["mae_mm"]["sphere"])))
+    assert 0 < draws["sphere_range_mm"]["views"] <= 2 * APPLES_PER_FRAME
+    assert draws["sphere_range_mm"]["max"] > 0.0  # the seed reaches the fit
+
+
+def test_bench_real_refuses_draws_it_cannot_make(tmp_path: Path) -> None:
+    for args, message in ((["--draws", "0"], "--draws must be at least 1"),
+                          (["--draws", "2", "--source", "model"], "--draws measures the hand masks")):
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            assert main(["bench", "real", "--data", str(tmp_path), *args]) == 1
+        assert message in err.getvalue()
+
+
 @needs_data
 def test_hand_masks_taken_as_exact_do_not_read_the_degraded_colour(tmp_path: Path) -> None:
     """--colour reaches the frames; an exact mask, the check of its declaration off, is not refined, so
