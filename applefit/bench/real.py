@@ -18,8 +18,11 @@ Distance is the median valid depth inside the hand mask.
 
 Depth noise: the Azure Kinect is a time-of-flight camera, not a stereo one. By default the
 geometry gets :data:`AZURE_KINECT_NOISE` (``--noise azure-kinect``), derived from the camera's
-published specification, not from these frames; ``--noise config`` keeps the noise of the
-parameter file (the D435's by default). ``--csv`` writes the apple views in the results-CSV schema
+published specification, not from these frames, and the mask erosion before back-projection
+(``geometry.edge_erode_px``) counts the camera's native depth pixels (:data:`AZURE_KINECT_DEPTH_FX_PX`:
+one is 2.2 of these colour pixels, so 1 becomes 2), since its mixed pixels along a fruit's edge are
+that wide; ``--noise config`` keeps the noise of the parameter file (the D435's by default) and its
+erosion in colour pixels. ``--csv`` writes the apple views in the results-CSV schema
 (``applefit report`` reads it), ``--json`` every number.
 
 Random draws: the sphere fit draws its RANSAC samples and its point subsets from ``geometry.seed``.
@@ -75,6 +78,11 @@ AZURE_KINECT_SIGMA_M = 0.017
 #: carries k.
 AZURE_KINECT_NOISE = DepthNoiseModel(sigma_disparity_px=AZURE_KINECT_SIGMA_M / AZURE_KINECT_RANGE_M ** 2,
                                      baseline_m=1.0, focal_px=1.0)
+#: Focal length (px) of the Azure Kinect's NFOV unbinned depth image: 640 px across its 75 degree field of
+#: view (the same specification). The depth the frames carry is that image mapped onto the 1920x1080
+#: colour image, so one depth pixel spans colour fx / this many colour pixels; a time-of-flight pixel
+#: on an edge mixes both surfaces, so the mixed pixels along a fruit's outline are that wide.
+AZURE_KINECT_DEPTH_FX_PX = 320.0 / math.tan(math.radians(37.5))
 NOISE_CHOICES: tuple[str, ...] = ("azure-kinect", "config")
 
 
@@ -86,8 +94,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
                         help="YAML parameter file (geometry and detect sections; default: the shipped defaults)")
     parser.add_argument("--noise", choices=NOISE_CHOICES, default="azure-kinect",
-                        help="depth noise of the geometry: azure-kinect (default; the camera's published "
-                             "random error, see the module docstring) or config (the parameter file's)")
+                        help="depth model of the geometry: azure-kinect (default; the camera's published "
+                             "random error and native depth resolution, see the module docstring) or config (the "
+                             "parameter file's noise, masks eroded in colour pixels)")
     parser.add_argument("--source", choices=(*SOURCES, "both"), default="both",
                         help="mask source: hand (hand-drawn masks), model (bundled models) or both (default)")
     parser.add_argument("--min-iou", type=float, default=0.5,
@@ -106,8 +115,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the configured draw only)")
 
 
-def noise_setting(cfg: GeometryConfig, choice: str) -> tuple[GeometryConfig, str]:
-    """The geometry parameters with the depth noise of ``choice``, and a line saying which it is."""
+def noise_setting(cfg: GeometryConfig, choice: str, *,
+                  colour_fx_px: float | None = None) -> tuple[GeometryConfig, str]:
+    """The geometry parameters with the depth model of ``choice``, and a line saying which it is.
+
+    ``azure-kinect``: the camera's depth noise and, given the colour image's focal length
+    ``colour_fx_px``, its native depth resolution: the mask erosion (``edge_erode_px``, which keeps
+    the mixed depth pixels at the fruit's edge out of the cloud) counts depth pixels, not colour pixels.
+    """
     if choice == "azure-kinect":
         noise = AZURE_KINECT_NOISE
         cfg = dataclasses.replace(cfg, sigma_disparity_px=noise.sigma_disparity_px, baseline_m=noise.baseline_m,
@@ -115,6 +130,12 @@ def noise_setting(cfg: GeometryConfig, choice: str) -> tuple[GeometryConfig, str
         text = (f"Azure Kinect DK time-of-flight: sigma_z = {noise.sigma_disparity_px:.3g} z^2 "
                 f"({1e3 * AZURE_KINECT_SIGMA_M:.0f} mm at {AZURE_KINECT_RANGE_M} m, the specification's random "
                 f"error at the end of the NFOV unbinned range)")
+        if colour_fx_px is not None:
+            scale = float(colour_fx_px) / AZURE_KINECT_DEPTH_FX_PX
+            erode = int(round(cfg.edge_erode_px * scale))
+            text += (f"; one depth pixel is {scale:.1f} colour pixels, so masks are eroded by {erode} px "
+                     f"({cfg.edge_erode_px} depth px) before back-projection")
+            cfg = dataclasses.replace(cfg, edge_erode_px=erode)
     elif choice == "config":
         noise = cfg.noise
         text = (f"parameter file's stereo model: sigma_z = z^2 {noise.sigma_disparity_px} px / "
@@ -236,7 +257,8 @@ def measure_model(frames: Sequence[AkFruitFrame], config: Path | None, noise: st
 
     pipeline = Pipeline.from_config(config)
     # The pipeline keeps its detector's mask outline error; only the depth noise changes.
-    pipeline.geometry, _ = noise_setting(pipeline.geometry, noise)
+    pipeline.geometry, _ = noise_setting(pipeline.geometry, noise,
+                                         colour_fx_px=frames[0].intrinsics.fx if frames else None)
     wide = sphere_config(pipeline.geometry, frames)
     result = SourceResult("model", min_iou=float(min_iou))
     for index, frame in enumerate(frames):
@@ -471,7 +493,8 @@ def run(args: argparse.Namespace) -> int:
     frames = load_frames(root)
     if args.colour is not None:
         frames = [dataclasses.replace(f, rgb=degrade_colour(f.rgb, args.colour)) for f in frames]
-    cfg, noise_text = noise_setting(load_section(GeometryConfig, "geometry", args.config), args.noise)
+    cfg, noise_text = noise_setting(load_section(GeometryConfig, "geometry", args.config), args.noise,
+                                    colour_fx_px=frames[0].intrinsics.fx if frames else None)
     sources = SOURCES if args.source == "both" else (args.source,)
     n_apples = sum(len(f.apples) for f in frames)
     n_spheres = sum(len(f.spheres) for f in frames)

@@ -21,7 +21,14 @@ import numpy as np
 import pytest
 
 from applefit.bench import akfruit
-from applefit.bench.real import AZURE_KINECT_NOISE, SourceResult, measure_hand, noise_setting, sphere_config
+from applefit.bench.real import (
+    AZURE_KINECT_DEPTH_FX_PX,
+    AZURE_KINECT_NOISE,
+    SourceResult,
+    measure_hand,
+    noise_setting,
+    sphere_config,
+)
 from applefit.cli import main
 from applefit.errors import InputError
 from applefit.geometry.config import GeometryConfig
@@ -89,6 +96,18 @@ def test_azure_kinect_noise_follows_the_specification() -> None:
     same, text = noise_setting(GeometryConfig(), "config")
     assert same == GeometryConfig()
     assert "stereo" in text
+
+
+def test_azure_kinect_masks_are_eroded_by_its_native_depth_pixels() -> None:
+    # 640 depth pixels across the NFOV unbinned 75 degrees (the specification); the frames' colour fx (README).
+    assert math.degrees(2 * math.atan(320 / AZURE_KINECT_DEPTH_FX_PX)) == pytest.approx(75.0)
+    colour_fx = 917.123
+    cfg, text = noise_setting(GeometryConfig(), "azure-kinect", colour_fx_px=colour_fx)
+    assert cfg.edge_erode_px == round(colour_fx / AZURE_KINECT_DEPTH_FX_PX) == 2
+    assert "one depth pixel is 2.2 colour pixels" in text
+    assert noise_setting(GeometryConfig(edge_erode_px=0), "azure-kinect", colour_fx_px=colour_fx)[0].edge_erode_px == 0
+    assert noise_setting(GeometryConfig(), "azure-kinect")[0].edge_erode_px == GeometryConfig().edge_erode_px
+    assert noise_setting(GeometryConfig(), "config", colour_fx_px=colour_fx)[0] == GeometryConfig()
 
 
 # -- the reader -----------------------------------------------------------------------------------
