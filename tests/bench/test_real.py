@@ -209,7 +209,7 @@ def test_missing_file_is_an_input_error(frames: list[akfruit.AkFruitFrame], tmp_
 
 @needs_data
 def test_hand_mask_geometry(frames: list[akfruit.AkFruitFrame]) -> None:
-    cfg, _ = noise_setting(GeometryConfig(), "azure-kinect")
+    cfg, _ = noise_setting(GeometryConfig(), "azure-kinect", colour_fx_px=frames[0].intrinsics.fx)
     result = measure_hand(frames, cfg)
     apples = result.apples
     assert len(apples) == 2 * APPLES_PER_FRAME
@@ -229,7 +229,7 @@ def test_hand_mask_geometry(frames: list[akfruit.AkFruitFrame]) -> None:
 
 
 def test_the_big_sphere_is_measured_not_held_at_the_apples_radius_prior(frames: list[akfruit.AkFruitFrame]) -> None:
-    cfg, _ = noise_setting(GeometryConfig(radius_max_m=0.06), "azure-kinect")
+    cfg, _ = noise_setting(GeometryConfig(radius_max_m=0.06), "azure-kinect", colour_fx_px=frames[0].intrinsics.fx)
     # 60 mm is the apples' upper radius: the 120 mm sphere sits on it, so the bench widens it for the spheres.
     assert sphere_config(cfg, frames).radius_max_m > 0.06
     assert sphere_config(cfg, frames[:0]) is cfg
@@ -350,7 +350,8 @@ def test_hand_drawn_masks_are_found_approximate_and_measured_as_such(frames: lis
     declaration trusted (the bound is the trusted reading, not a measured value)."""
     results = {}
     for limit in (0.0, GeometryConfig().exact_mask_max_scatter_px):
-        cfg, _ = noise_setting(GeometryConfig(exact_mask_max_scatter_px=limit), "azure-kinect")
+        cfg, _ = noise_setting(GeometryConfig(exact_mask_max_scatter_px=limit), "azure-kinect",
+                               colour_fx_px=frames[0].intrinsics.fx)
         results[limit] = measure_hand(frames, cfg)
     checked, trusted = results[GeometryConfig().exact_mask_max_scatter_px], results[0.0]
     def reasons(result: SourceResult) -> list[str]:
